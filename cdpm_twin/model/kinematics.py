@@ -48,8 +48,8 @@ class PoseKinematics:
 def inverse_kinematics(manipulator: Manipulator, poses) -> PoseKinematics:
     """Cable vectors, lengths and unit vectors for poses (..., 7) (eqs. 3.1.1-3.1.8).
 
-    A cable of zero length has no direction: its unit vector is NaN and the safety check
-    reports it as a cable-length limit violation.
+    A cable of zero length has no direction: its unit vector is set to zero (so J and A lose
+    rank there) and the safety check reports it as a cable-length limit violation.
     """
     poses = as_pose_batch(poses)
     rot = rotation_matrix(poses[..., 3:6])
@@ -59,8 +59,8 @@ def inverse_kinematics(manipulator: Manipulator, poses) -> PoseKinematics:
     anchors = origin2[..., None, :] + offsets
     cables = manipulator.frame_points_m - anchors
     lengths = np.linalg.norm(cables, axis=-1)
-    with np.errstate(invalid='ignore', divide='ignore'):
-        units = cables / lengths[..., None]
+    positive = lengths > 0
+    units = cables / np.where(positive, lengths, 1.0)[..., None] * positive[..., None]
     axis = rot @ manipulator.prismatic_axis
     return PoseKinematics(
         poses=poses, rotation=rot, origin_body2_m=origin2,

@@ -62,7 +62,8 @@ class ManipulatorFileError(ValueError):
         super().__init__(f"{where}manipulator parameter '{key}': {problem}")
 
 
-@dataclasses.dataclass(frozen=True)
+# eq=False: identity hash, so per-manipulator caches (collision model) can key on it.
+@dataclasses.dataclass(frozen=True, eq=False)
 class Manipulator:
     """A cable-driven manipulator with a two-body platform joined by a prismatic joint.
 
