@@ -188,3 +188,30 @@ def check_poses(manipulator: Manipulator, poses, thresholds: SafetyThresholds | 
         stroke_within=(stroke >= manipulator.stroke_min_m) & (stroke <= manipulator.stroke_max_m),
         cable_length_within=(lengths >= manipulator.cable_length_min_m)
         & (lengths <= manipulator.cable_length_max_m))
+
+
+THRESHOLD_KEYS = tuple(f.name for f in dataclasses.fields(SafetyThresholds))
+
+
+def thresholds_from_parameters(params: dict, source: str = '') -> SafetyThresholds:
+    """SafetyThresholds from a node's ros__parameters mapping (other keys are the node's)."""
+    values = {}
+    for key in THRESHOLD_KEYS:
+        if key in params:
+            value = params[key]
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not np.isfinite(value):
+                raise ValueError(f"{source + ': ' if source else ''}parameter '{key}': "
+                                 f'expected a finite number, got {value!r}')
+            values[key] = float(value)
+    return SafetyThresholds(**values)
+
+
+def load_thresholds(path) -> SafetyThresholds:
+    """The safety thresholds of a ROS 2 parameter file (params/safety_monitor.yaml)."""
+    import yaml
+
+    from .manipulator import ros_parameters
+    with open(path, encoding='utf-8') as stream:
+        document = yaml.safe_load(stream)
+    return thresholds_from_parameters(ros_parameters(document, str(path)), str(path))
