@@ -1,9 +1,10 @@
 # A conventional 8-cable robot with a rigid platform (stroke fixed: stroke_min == stroke_max),
 # in the same schema as the thesis manipulator, so nothing in cdpm_twin is hard-wired to the
-# thesis's numbers. Frame: a 6 m x 4 m x 3 m box; platform: a 0.5 m x 0.4 m x 0.3 m block whose
+# thesis's numbers. Frame: a 6 m x 4 m x 3 m box; platform: a 0.6 m x 0.2 m x 0.3 m block whose
 # bottom face is body 2 and whose top face is body 3 (rigidly joined, s23 = 0.3 m).
-# Cables from the upper frame corners end on the bottom face and vice versa, crossed in the
-# manner of the IPAnema robots, which keeps the structure matrix well conditioned.
+# Which corner of the block each cable pulls was chosen by trying all 576 assignments on a
+# 3x3x3 grid of poses around the centre (the most poses force-closed and collision-free):
+# the straight corner-to-corner assignment is Jacobian-singular here.
 /**:
   ros__parameters:
     manipulator:
@@ -17,16 +18,16 @@
         cable_6: [6.0, 4.0, 0.0]
         cable_7: [0.0, 4.0, 0.0]
         cable_8: [0.0, 0.0, 0.0]
-      anchor_body: [3, 3, 3, 3, 2, 2, 2, 2]
+      anchor_body: [3, 3, 3, 3, 2, 2, 2, 2]   # upper corners to the top face
       platform_anchors:        # in the own body's frame, m
-        cable_1: [0.25, -0.2, 0.0]
-        cable_2: [0.25, 0.2, 0.0]
-        cable_3: [-0.25, 0.2, 0.0]
-        cable_4: [-0.25, -0.2, 0.0]
-        cable_5: [-0.25, 0.2, 0.0]
-        cable_6: [-0.25, -0.2, 0.0]
-        cable_7: [0.25, -0.2, 0.0]
-        cable_8: [0.25, 0.2, 0.0]
+        cable_1: [0.3, 0.1, 0.0]
+        cable_2: [-0.3, 0.1, 0.0]
+        cable_3: [0.3, -0.1, 0.0]
+        cable_4: [-0.3, -0.1, 0.0]
+        cable_5: [-0.3, -0.1, 0.0]
+        cable_6: [0.3, -0.1, 0.0]
+        cable_7: [-0.3, 0.1, 0.0]
+        cable_8: [0.3, 0.1, 0.0]
       prismatic:
         axis: [0.0, 0.0, 1.0]
         stroke_min: 0.3        # fixed: a rigid platform
