@@ -101,7 +101,7 @@ def test_stroke_outside_range_is_a_limit_violation_not_an_exception():
 
 
 def test_cable_length_limit_names_the_cable():
-    rep = check_poses(MANIP, [9.25, 1.25, 7.8, 0, 0, 0, 2.0]   # B1 0.2 m below A1)
+    rep = check_poses(MANIP, [9.25, 1.25, 7.8, 0, 0, 0, 2.0])   # B1 0.2 m below A1
     limits = [r for r in rep.reasons() if r['criterion'] == 'limit']
     assert any(r['figures']['limit'] == 'cable_1_length' for r in limits)
 
