@@ -390,3 +390,13 @@ def test_exact_cdr_trims_what_rclpy_over_allocates():
         assert len(data) <= len(rclpy_serialize(msg))
         assert deserialize_message(data, type(msg)) == msg
         store.deserialize_cdr(data, TYPES[t])  # strict: no trailing garbage
+
+
+def test_bag_io_core_imports_no_rclpy():
+    """Only bag_io.replay (which publishes through a node) may need rclpy at import time."""
+    code = ('import sys\n'
+            'import cdpm_twin.bag_io, cdpm_twin.bag_io.cdr, cdpm_twin.bag_io.recover\n'
+            "print(','.join(sorted(m for m in sys.modules if m.split('.')[0] == 'rclpy')))\n")
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=120, check=True, cwd=REPO_ROOT)
+    assert out.stdout.strip() == ''

@@ -108,19 +108,21 @@ def test_record_every_type_then_sigint(tmp_path, ros_node):
         '/pose_command_6dof': node.create_publisher(PoseStamped, 'pose_command_6dof', reliable),
         '/verdict': node.create_publisher(DiagnosticStatus, 'verdict', latched),
         '/diagnostics': node.create_publisher(DiagnosticArray, '/diagnostics', reliable),
-        '/markers': node.create_publisher(MarkerArray, 'markers', reliable),
         '/clearances': node.create_publisher(JointState, 'clearances', best_effort),
     }
     # Latched before the recorder exists: transient_local must still deliver it.
     first_verdict = DiagnosticStatus(level=b'\x00', name='verdict', message='ok before start',
                                      values=[KeyValue(key='stamp', value='0')])
     pubs['/verdict'].publish(first_verdict)
-    proc = start_recorder(tmp_path, out, [t.lstrip('/') if t != '/diagnostics' else t
-                                          for t in pubs])
-    sent = {t: [] for t in pubs}
-    sent['/verdict'].append(first_verdict)
+    topics = [t.lstrip('/') if t != '/diagnostics' else t for t in pubs] + ['markers']
+    proc = start_recorder(tmp_path, out, topics)
     try:
         wait_matched(list(pubs.values()), proc)
+        # A topic that appears only after the recorder runs is picked up by the graph poll.
+        pubs['/markers'] = node.create_publisher(MarkerArray, 'markers', reliable)
+        wait_matched([pubs['/markers']], proc)
+        sent = {t: [] for t in pubs}
+        sent['/verdict'].append(first_verdict)
         time.sleep(0.3)  # best effort has no acknowledgement: give the match a moment
         for k in range(1, 101):
             js = joint_state(k)
@@ -231,6 +233,61 @@ def test_kill_9_at_1khz_loses_at_most_the_last_second(tmp_path, ros_node):
     assert recovered == [joint_state(i) for i in range(1, len(recovered) + 1)]
     with AnyReader([Path(out)]) as reader:
         assert sum(1 for _ in reader.messages()) == len(recovered)
+
+
+TWIN_TOPICS = {
+    'pose_command': JointState, 'pose_command_6dof': PoseStamped,
+    'candidate_setpoints': JointState, 'pose_to_check': JointState,
+    'approved_setpoints': JointState, 'verdict': DiagnosticStatus, 'clearances': JointState,
+    '/diagnostics': DiagnosticArray, 'markers': MarkerArray,
+}
+LONG = os.environ.get('CDPM_TWIN_LONG') == '1'
+
+
+@pytest.mark.parametrize('executor', [
+    'events',
+    pytest.param('single', marks=[pytest.mark.slow, pytest.mark.skipif(
+        not LONG, reason='comparison run: CDPM_TWIN_LONG=1')]),
+])
+def test_keeps_up_with_every_twin_topic_at_1khz(tmp_path, ros_node, executor):
+    """9 topics x 1 kHz for 2 s = 18000 messages, none lost (reliable, queue depth 1000)."""
+    import psutil
+    out = str(tmp_path / f'rate_{executor}')
+    node = ros_node
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    pubs = {t: node.create_publisher(cls, t, qos) for t, cls in TWIN_TOPICS.items()}
+    msgs = {t: cls() for t, cls in TWIN_TOPICS.items()}
+    msgs['pose_command'] = joint_state(0)
+    msgs['markers'] = MarkerArray(markers=[Marker(id=i) for i in range(8)])
+    msgs['clearances'] = JointState(name=[f'pair{i}' for i in range(84)], position=[0.1] * 84)
+    proc = start_recorder(tmp_path, out, list(TWIN_TOPICS), '-p', f'executor:={executor}')
+    try:
+        wait_matched(list(pubs.values()), proc)
+        cpu0 = psutil.Process(proc.pid).cpu_times()
+        t0 = time.monotonic()
+        n = 0
+        while time.monotonic() - t0 < 2.0:
+            n += 1
+            for t, p in pubs.items():
+                p.publish(msgs[t])
+            delay = t0 + n / 1000.0 - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        wall = time.monotonic() - t0
+        for p in pubs.values():
+            p.wait_for_all_acked(Duration(seconds=5))
+        time.sleep(0.3)
+        cpu1 = psutil.Process(proc.pid).cpu_times()
+        assert stop(proc) == 0, log_text(proc)
+    finally:
+        stop(proc, signal.SIGKILL)
+    counts = {}
+    for m in read_bag_messages(out, decode=False):
+        counts[m.topic] = counts.get(m.topic, 0) + 1
+    cpu = (cpu1.user + cpu1.system) - (cpu0.user + cpu0.system)
+    print(f'\n{executor} executor: {n} rounds of 9 topics in {wall:.2f} s '
+          f'({9 * n / wall:.0f} msg/s), recorder CPU {cpu / wall * 100:.0f} % of a core')
+    assert counts == {('/' + t).replace('//', '/'): n for t in TWIN_TOPICS}
 
 
 def test_existing_output_dir_is_refused_with_a_clear_message(tmp_path):

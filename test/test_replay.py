@@ -133,6 +133,31 @@ def test_replay_remap_and_topic_selection(bag):
     assert all(list(m.name) == ['winch_1'] for _t, m in listener.got['replayed_setpoints'])
 
 
+def test_loop_until_sigint_exits_0(bag):
+    import signal
+    listener = Listener(['pose_command'])
+    cmd = [sys.executable, '-m', 'cdpm_twin.nodes.replay', bag, '--rate', '10', '--loop',
+           '--wait-subscribers', '1', '--wait-timeout', '20']
+    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=os.environ.copy(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while len(listener.got['pose_command']) < 300 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        listener.close()
+    assert proc.returncode == 0, out
+    assert 'interrupted' in out
+    got = [m for _t, m in listener.got['pose_command']]
+    assert len(got) >= 300
+    assert got[200:300] == [command(k) for k in range(100)]  # second pass starts over
+
+
 def test_replay_rejects_a_missing_bag(tmp_path):
     rc, out = run_replay(str(tmp_path / 'nope'), timeout=30)
     assert rc == 2 and 'no bag' in out

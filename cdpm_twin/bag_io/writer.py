@@ -8,15 +8,17 @@ publishers' offered QoS in the channel metadata, chunked messages, and a summary
 Crash behaviour (why the knobs exist): the open chunk lives in memory. The writer closes the
 chunk and hands it to the OS when it reaches ``chunk_size_bytes`` or when
 ``flush_interval_s`` has passed since the last flush (checked on every write and on every
-:meth:`BagWriter.maybe_flush`, which a caller with sparse traffic should call from a timer),
-and then fsyncs it. So after ``kill -9`` the file holds every chunk up to the last flush: the
-loss is bounded by ``flush_interval_s`` (plus one timer period), and
-:func:`cdpm_twin.bag_io.recover.recover_bag` rebuilds the summary and metadata.yaml.
+:meth:`BagWriter.maybe_flush`, which a caller with sparse traffic should call from a timer);
+a helper thread then fsyncs it. Data handed to the OS survives ``kill -9`` of the process;
+the fsync makes it survive an OS crash or power loss too. So after ``kill -9`` the file holds
+every chunk up to the last flush: the loss is bounded by ``flush_interval_s`` (plus one timer
+period), and :func:`cdpm_twin.bag_io.recover.recover_bag` rebuilds summary and metadata.yaml.
 A ``metadata.yaml`` is written when the bag opens, whenever a topic is added or a file is
 split (with the counts known then), and with the final counts by :meth:`BagWriter.close`.
 
-No rclpy here: messages come in as CDR bytes (what ``rclpy.serialization.serialize_message``
-or a ``raw=True`` subscription gives).
+No rclpy here: messages come in as CDR bytes, as a ``raw=True`` subscription gives them
+(serialising in-process? use :func:`cdpm_twin.bag_io.cdr.serialize`: rclpy's
+``serialize_message`` may append garbage bytes that strict readers refuse).
 """
 from __future__ import annotations
 
@@ -104,6 +106,7 @@ class McapFile:
         self.start_ns: Optional[int] = None
         self.end_ns: Optional[int] = None
         self.closed = False
+        self._os_lock = threading.Lock()  # fsync from another thread vs. close
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
         """Register a schema once per name; returns its id in this file."""
@@ -156,7 +159,13 @@ class McapFile:
         """Close the open chunk, write it out and (optionally) fsync the file."""
         self._writer.flush()
         if fsync:
-            os.fsync(self._stream.fileno())
+            self.fsync_now()
+
+    def fsync_now(self) -> None:
+        """fsync what was handed to the OS so far (safe from another thread)."""
+        with self._os_lock:
+            if not self.closed:
+                os.fsync(self._stream.fileno())
 
     def finish(self, serialized_metadata: Optional[str] = None, fsync: bool = True) -> None:
         """Write the remaining chunk, rosbag2's metadata record, summary and footer; close."""
@@ -168,10 +177,11 @@ class McapFile:
             self._writer.add_metadata('rosbag2', {'serialized_metadata': serialized_metadata})
         self._writer.finish()
         self._stream.flush()
-        if fsync:
-            os.fsync(self._stream.fileno())
-        self._stream.close()
-        self.closed = True
+        with self._os_lock:
+            if fsync:
+                os.fsync(self._stream.fileno())
+            self._stream.close()
+            self.closed = True
 
     def file_info(self) -> FileInfo:
         """This file's entry for metadata.yaml (times in ns)."""
@@ -182,8 +192,44 @@ class McapFile:
 
     def abandon(self) -> None:
         """Close the OS file without a summary (what a crash leaves, for tests)."""
-        self._stream.close()
-        self.closed = True
+        with self._os_lock:
+            self._stream.close()
+            self.closed = True
+
+
+class _Fsyncer(threading.Thread):
+    """fsyncs the latest requested file in the background: an fsync can stall for tens or
+    hundreds of ms on a busy disk, and the writer's caller (an executor thread receiving
+    1 kHz topics) must not wait for it. kill -9 safety needs only the write() to the OS,
+    which stays synchronous; fsync adds safety against an OS crash or power loss."""
+
+    def __init__(self) -> None:
+        super().__init__(name='bag-fsync', daemon=True)
+        self._event = threading.Event()
+        self._target: Optional[McapFile] = None
+        self._stopping = False
+
+    def request(self, f: McapFile) -> None:
+        self._target = f
+        self._event.set()
+
+    def run(self) -> None:
+        while True:
+            self._event.wait()
+            self._event.clear()
+            if self._stopping:
+                return
+            f = self._target
+            if f is not None:
+                try:
+                    f.fsync_now()
+                except (OSError, ValueError):
+                    pass  # the file was closed meanwhile: finish() fsynced it
+
+    def stop(self) -> None:
+        self._stopping = True
+        self._event.set()
+        self.join(timeout=5.0)
 
 
 class BagWriter:
@@ -198,7 +244,9 @@ class BagWriter:
     :param split_duration_s: start a new .mcap file when a message's log time is this much
         later than the first one of the current file [s]; 0 = never.
     :param compression: chunk compression, ``none`` (rosbag2's default), ``zstd`` or ``lz4``.
-    :param fsync: fsync after every flush (off only for benchmarks / tmpfs).
+    :param fsync: fsync after every flush (off only for tests, benchmarks, tmpfs).
+    :param background_fsync: do those fsyncs in a helper thread, so that a slow disk does not
+        stall :meth:`write`; closing and splitting still fsync synchronously.
     :param custom_data: string pairs stored under ``custom_data`` in metadata.yaml.
     :param clock: monotonic clock [s] used for the flush interval (injectable for tests).
 
@@ -209,6 +257,7 @@ class BagWriter:
                  flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
                  split_size_bytes: int = 0, split_duration_s: float = 0.0,
                  compression: str = 'none', fsync: bool = True,
+                 background_fsync: bool = True,
                  custom_data: Optional[Mapping[str, str]] = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         if chunk_size_bytes <= 0:
@@ -225,6 +274,7 @@ class BagWriter:
         self.split_duration_ns = int(round(split_duration_s * 1e9))
         self.compression = 'none' if compression == '' else compression
         self.fsync = fsync
+        self._fsyncer: Optional[_Fsyncer] = _Fsyncer() if fsync and background_fsync else None
         self.custom_data = dict(custom_data or {})
         self._clock = clock
         self._lock = threading.RLock()
@@ -247,6 +297,8 @@ class BagWriter:
                 raise BagExistsError(f'bag directory {self.path} exists already; '
                                      f'a bag is never overwritten') from None
             self._opened = True
+            if self._fsyncer is not None:
+                self._fsyncer.start()
             self._open_file()
             self._write_metadata()
             return self
@@ -262,6 +314,8 @@ class BagWriter:
                 self._closed_files.append(self._file.file_info())
                 self._file = None
             self._write_metadata()
+            if self._fsyncer is not None:
+                self._fsyncer.stop()
 
     def __enter__(self) -> 'BagWriter':
         return self.open()
@@ -375,8 +429,7 @@ class BagWriter:
         for t in self._topics.values():
             self._register(self._file, t)
         # The header goes to disk at once, so that the file is recognisably MCAP.
-        self._file.flush(fsync=self.fsync)
-        self._last_flush = self._clock()
+        self._flush()
 
     @staticmethod
     def _register(f: McapFile, t: _Topic) -> None:
@@ -401,7 +454,12 @@ class BagWriter:
         self._write_metadata()
 
     def _flush(self) -> None:
-        self._file.flush(fsync=self.fsync)
+        self._file.flush(fsync=False)
+        if self.fsync:
+            if self._fsyncer is not None:
+                self._fsyncer.request(self._file)
+            else:
+                self._file.fsync_now()
         self._last_flush = self._clock()
 
     def _metadata(self) -> dict:
