@@ -133,7 +133,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+PASS_THROUGH = {'workspace': 'workspace_cli', 'bench': 'bench'}
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in PASS_THROUGH:
+        # these commands parse their own options (argparse REMAINDER would refuse them)
+        module = __import__(f'cdpm_twin.tools.{PASS_THROUGH[argv[0]]}', fromlist=['main'])
+        return module.main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

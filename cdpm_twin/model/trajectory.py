@@ -49,7 +49,9 @@ class Trajectory:
         for k in range(1, len(self.waypoints)):
             n = int(self.steps[k])
             t = (np.arange(1, n + 1) / n)[:, None]
-            out.append(self.waypoints[k - 1] + t * (self.waypoints[k] - self.waypoints[k - 1]))
+            leg = self.waypoints[k - 1] + t * (self.waypoints[k] - self.waypoints[k - 1])
+            leg[-1] = self.waypoints[k]   # exact, and keeps a given s23 after a 6-DOF waypoint
+            out.append(leg)
         return np.concatenate(out, axis=0)
 
 
