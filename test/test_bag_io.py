@@ -400,3 +400,20 @@ def test_bag_io_core_imports_no_rclpy():
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          timeout=120, check=True, cwd=REPO_ROOT)
     assert out.stdout.strip() == ''
+
+
+def test_message_definitions_from_installed_msg_files(monkeypatch):
+    """A type missing from rosbags' store is built from share/<pkg>/msg/*.msg, identically."""
+    from rosbags.typesys import Stores, get_typestore
+
+    import cdpm_twin.bag_io.msgdefs as md
+    ref = md.message_definition('visualization_msgs/msg/MarkerArray')
+    monkeypatch.setattr(md, '_store', get_typestore(Stores.EMPTY))
+    md.message_definition.cache_clear()
+    try:
+        got = md.message_definition('visualization_msgs/msg/MarkerArray')
+        assert (got.text, got.rihs01, got.leading_header) == (ref.text, ref.rihs01, False)
+        with pytest.raises(KeyError):
+            md.message_definition('no_such_pkg/msg/Nothing')
+    finally:
+        md.message_definition.cache_clear()

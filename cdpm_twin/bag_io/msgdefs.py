@@ -1,8 +1,8 @@
 """ROS 2 message definitions and type hashes for MCAP schemas, without rclpy.
 
 rosbag2 stores, per message type, an MCAP schema named like ``sensor_msgs/msg/JointState``
-with encoding ``ros2msg`` whose data is the type's .msg text followed by every dependency as
-``================================================================================\\nMSG: pkg/Type\\n...``.
+with encoding ``ros2msg`` whose data is the type's .msg text followed by every dependency,
+each after a separator line of 80 ``=`` and a line ``MSG: pkg/Type``.
 Definitions come from rosbags' built-in Jazzy typestore; a type it does not know is loaded
 from the installed ``share/<pkg>/msg/<Type>.msg`` files (AMENT_PREFIX_PATH and sys.prefix).
 """
