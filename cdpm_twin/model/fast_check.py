@@ -1,0 +1,1213 @@
+"""The full safety check of `safety.check_poses`, compiled with numba: one pose in a few µs.
+
+`FastChecker(manipulator, thresholds)` computes, for one pose or a batch, every figure of
+`check_poses` (m = 8 cables only), with the same definitions, tolerances and verdicts:
+
+- actuator positions q (9): cable lengths then the stroke s23, m;
+- the clearance of every pair of the collision model (`collision.collision_model` order), m;
+- sigma_min and the condition number of the twist Jacobian J (9 x 7, `jacobian_twist`);
+- the exact force-closure margin (`statics.force_closure`, sector margin) and rank(A);
+- the barycentric tensions (`statics.distribute_tensions`), N, and zeta_9, N;
+- the limit flags, and the verdict bits (bit k set = criterion `safety.CRITERIA[k]` failed).
+
+API: `check(pose) -> FastResult`, `check_batch(poses) -> dict of arrays`, `safe_batch(poses)`
+(the verdict only, stopping at the first failed criterion). Pure numpy (`check_poses`) stays
+the reference: test/test_fast_check.py holds the two to 1e-12 on random poses and the thesis
+trajectories.
+
+How the figures are computed (where LAPACK would cost more than the rest of the check, other
+linear algebra with the same result):
+
+- Kinematics, gravity wrenches, zeta_9: the numpy formulas, written out per component.
+- Clearances: a port of `segments.segment_distance_kernel` (same algorithm and operation
+  order, bit-identical results), looped over the pairs in structure-of-arrays form so that
+  LLVM vectorises it. Ported, not imported: numba's on-disk cache only watches this file, so
+  an imported kernel could silently stay stale after an edit of segments.py.
+- One Householder QR of A^T (8 x 6): A^T = Q [R; 0]. The last two columns of Q are an
+  orthonormal basis of null(A) (the sector margin and the tension polygon do not depend on
+  which orthonormal basis), A^+ w = Q1 R^-T w, and sigma(A) = sigma(R). Since
+  J = [[A^T, c], [0, 1]], J is orthogonally equivalent to the 7 x 7 triangle
+  T = [[R, Q1^T c], [0, sqrt(|Q2^T c|^2 + 1)]], so sigma(J) = sigma(T).
+- sigma(T) by one-sided (Hestenes) Jacobi in a parallel (round-robin) pair order. It does not
+  square the condition number as eig(J^T J) would: sigma_min has an absolute error of a few
+  1e-16 sigma_max (relative error ~1e-16 cond(J) near a singularity), the accuracy class of
+  the reference's LAPACK SVD. Measured agreement with numpy: < 4e-15 absolute.
+- rank(A) and the margin's rounding-noise band need sigma_1(A) / sigma_6(A); by interlacing
+  (R is T without its last column) sigma_1(T) / sigma_7(T) bounds it, and R's own Jacobi runs
+  only when that bound leaves the decision open.
+- Tension polygon: the 112 candidate vertices of the 16 half-planes with the tolerances of
+  `statics._barycentric_chunk`, the area centroid (angle sort, shoelace) and one step of
+  iterative refinement, as in numpy.
+
+Not ported: rank(A) < 6, where distribute_tensions switches to its NNLS `closest_to_mid`
+method. Those poses are force-closure singular (margin -1) whatever the tensions, so every
+verdict bit but wrench_infeasible is exact; `check`/`check_batch` take tensions, zeta_9 and
+feasibility of such poses from `check_poses` (flag `reference_fallback`). m != 8 raises
+ValueError.
+
+Threads: `check_batch`/`safe_batch` use numba's prange over chunks of 256 poses; the one-core
+figure is measured with `numba.set_num_threads(1)` (`cdpm_twin.tools.bench`). The compiled
+functions are cached on disk (numba cache=True: next to this file when writable, else numba's
+per-user cache directory); a cold compile takes ~20-40 s, a cached load < 1 s.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numba
+import numpy as np
+
+from .collision import collision_model
+from .manipulator import Manipulator
+from .pose import as_pose_batch
+from .safety import CRITERIA, SafetyThresholds
+
+__all__ = ['FastChecker', 'FastResult', 'ROW_FIELDS', 'warm_up']
+
+_JIT = dict(cache=True, fastmath=False, error_model='numpy', nogil=True)
+_INLINE = dict(_JIT, inline='always')
+
+# Tolerances of statics.py (mirrored; test_fast_check.py asserts that they still match).
+_ZERO_ROW_TOLERANCE = 1e-10
+_PARALLEL_TOLERANCE = 1e-12
+_DEGENERATE_AREA_TOLERANCE = 1e-12
+_CONSTRAINT_TOLERANCE = 1e-9
+_MARGIN_NOISE = 1e-12
+_RANK_TOLERANCE = 1e-9
+# One-sided Jacobi: rotate while (x_p . x_q)^2 > this * |x_p|^2 |x_q|^2 (i.e. |cos| > 1e-15).
+_JACOBI_TOLERANCE2 = 1e-30
+_JACOBI_MAX_SWEEPS = 40
+# Decisions taken from bounds carry this relative slack; inside it the exact path decides.
+_BOUND_SLACK = 1e-6
+
+# ---------------------------------------------------------------------------------------------
+# Layout of one result row (float64). Flags are 0.0 / 1.0.
+M_CABLES = 8
+O_Q = 0                      # q (9)
+O_SIGMA = 9
+O_COND = 10
+O_MARGIN = 11
+O_RANK = 12
+O_TAU = 13                   # tensions (8)
+O_ZETA = 21
+O_FEASIBLE = 22
+O_STROKE_OK = 23
+O_LENGTH_OK = 24             # (8)
+O_FALLBACK = 32              # rank(A) < 6: tensions need the numpy reference
+O_BITS = 33                  # verdict bits (CRITERIA order)
+O_MIN_CLEAR = 34
+O_CLEAR = 35                 # clearances (n_pairs)
+ROW_FIELDS = {'q': (O_Q, 9), 'sigma_min': (O_SIGMA, 1), 'condition_number': (O_COND, 1),
+              'force_closure_margin': (O_MARGIN, 1), 'force_closure_rank': (O_RANK, 1),
+              'tensions_n': (O_TAU, 8), 'prismatic_force_n': (O_ZETA, 1),
+              'wrench_feasible': (O_FEASIBLE, 1), 'stroke_within': (O_STROKE_OK, 1),
+              'cable_length_within': (O_LENGTH_OK, 8), 'reference_fallback': (O_FALLBACK, 1),
+              'verdict_bits': (O_BITS, 1), 'min_clearance_m': (O_MIN_CLEAR, 1)}
+
+# Layout of the geometry vector `geo`.
+G_FRAME = 0          # A_i (8, 3), CS1
+G_LOCAL = 24         # r_i in the own body's frame (8, 3)
+G_UPPER = 48         # 1.0 if cable i ends on body 3 (8)
+G_AXIS = 56          # u23 in CS2 (3)
+G_COM2 = 59
+G_COM3 = 62
+G_MASS2 = 65
+G_MASS3 = 66
+G_GRAV = 67          # (3)
+G_COLUMN = 70
+G_SMIN = 71
+G_SMAX = 72
+G_LMIN = 73
+G_LMAX = 74
+G_TMIN = 75
+G_TMAX = 76
+G_THR_CLEAR = 77
+G_THR_SIGMA = 78
+G_THR_FC = 79
+G_EXT = 80           # constant external wrench (6)
+G_SIZE = 86
+
+BIT_LIMIT, BIT_COLLISION, BIT_JACOBIAN, BIT_FORCE_CLOSURE, BIT_WRENCH = 1, 2, 4, 8, 16
+assert CRITERIA == ('limit', 'collision', 'jacobian_singular', 'force_closure_singular',
+                    'wrench_infeasible')
+
+# The 28 row pairs (a < b) of the tension polygon, in the order of statics._slab_pairs(8);
+# each gives 4 candidate vertices (bounds lo/lo, lo/hi, hi/lo, hi/hi): 112.
+_PAIR_A, _PAIR_B = (np.ascontiguousarray(v, dtype=np.int64) for v in np.triu_indices(8, k=1))
+N_VERTICES = 4 * _PAIR_A.size
+
+
+def _round_robin(n: int) -> np.ndarray:
+    """All pairs (p < q) of n columns (n = 6 or 7) in rounds of 3 disjoint pairs (circle
+    method): the rotations of a round are independent, so the CPU overlaps them."""
+    size = n + n % 2
+    players = list(range(size))
+    order = []
+    for _ in range(size - 1):
+        for i in range(size // 2):
+            a, b = players[i], players[size - 1 - i]
+            if a < n and b < n:
+                order.append((min(a, b), max(a, b)))
+        players = [players[0], players[-1]] + players[1:-1]
+    return np.array(order, dtype=np.int64)
+
+
+_ORDER_7 = _round_robin(7)      # 7 rounds of 3
+_ORDER_6 = _round_robin(6)      # 5 rounds of 3
+assert _ORDER_7.shape == (21, 2) and _ORDER_6.shape == (15, 2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Segment proximity: port of segments.segment_distance_kernel (same operation order).
+
+@numba.njit(**_INLINE)
+def _project(px, py, pz, cx, cy, cz, vx, vy, vz, vv):
+    dot = (px - cx) * vx + (py - cy) * vy + (pz - cz) * vz
+    t = dot / vv if vv > 0.0 else 0.0
+    return min(max(t, 0.0), 1.0)
+
+
+@numba.njit(**_INLINE)
+def _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, s, t):
+    dx = (cx + t * vx) - (ax + s * ux)
+    dy = (cy + t * vy) - (ay + s * uy)
+    dz = (cz + t * vz) - (az + s * uz)
+    return dx * dx + dy * dy + dz * dz
+
+
+@numba.njit(**_INLINE)
+def _segment_squared_distance(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
+    """delta^2 (m^2) of segments [A, B] and [C, D]: the five candidates of
+    segments.segment_distance_kernel, same arithmetic; sqrt of it is bit-identical."""
+    ux, uy, uz = bx - ax, by - ay, bz - az
+    vx, vy, vz = dx - cx, dy - cy, dz - cz
+    wx, wy, wz = cx - ax, cy - ay, cz - az
+    uu = ux * ux + uy * uy + uz * uz
+    vv = vx * vx + vy * vy + vz * vz
+    t = _project(ax + 0.0 * ux, ay + 0.0 * uy, az + 0.0 * uz, cx, cy, cz, vx, vy, vz, vv)
+    best = _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, 0.0, t)
+    t = _project(ax + 1.0 * ux, ay + 1.0 * uy, az + 1.0 * uz, cx, cy, cz, vx, vy, vz, vv)
+    best = min(best, _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, 1.0, t))
+    s = _project(cx + 0.0 * vx, cy + 0.0 * vy, cz + 0.0 * vz, ax, ay, az, ux, uy, uz, uu)
+    best = min(best, _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, s, 0.0))
+    s = _project(cx + 1.0 * vx, cy + 1.0 * vy, cz + 1.0 * vz, ax, ay, az, ux, uy, uz, uu)
+    best = min(best, _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, s, 1.0))
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    mx, my, mz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
+    nn = nx * nx + ny * ny + nz * nz
+    mn = mx * nx + my * ny + mz * nz
+    s = mn / nn if nn > 0.0 else 0.0
+    s = min(max(s, 0.0), 1.0)
+    t = _project(ax + s * ux, ay + s * uy, az + s * uz, cx, cy, cz, vx, vy, vz, vv)
+    s = _project(cx + t * vx, cy + t * vy, cz + t * vz, ax, ay, az, ux, uy, uz, uu)
+    return min(best, _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, s, t))
+
+
+@numba.njit(**_JIT)
+def _clearances(caps, pairs, rsum, soa, row):
+    """eps of every pair into row[O_CLEAR:], row[O_MIN_CLEAR] = the smallest."""
+    n = pairs.shape[0]
+    for p in range(n):
+        i = pairs[p, 0]
+        j = pairs[p, 1]
+        for c in range(6):
+            soa[c, p] = caps[i, c]
+            soa[6 + c, p] = caps[j, c]
+    for p in range(n):      # vectorised by LLVM (no branches, no calls)
+        row[O_CLEAR + p] = math.sqrt(_segment_squared_distance(
+            soa[0, p], soa[1, p], soa[2, p], soa[3, p], soa[4, p], soa[5, p],
+            soa[6, p], soa[7, p], soa[8, p], soa[9, p], soa[10, p], soa[11, p])) - rsum[p]
+    lowest = np.inf
+    for p in range(n):
+        lowest = min(lowest, row[O_CLEAR + p])
+    row[O_MIN_CLEAR] = lowest
+
+
+# ---------------------------------------------------------------------------------------------
+# Small dense linear algebra.
+
+@numba.njit(**_JIT)
+def _householder_qr_8x6(M, Q, v):
+    """In place: M (8, 6) becomes [R; 0] (R upper triangular in M[:6]); Q (8, 8) orthogonal
+    with M_in = Q [R; 0]; v (8,) scratch."""
+    for i in range(8):
+        for j in range(8):
+            Q[i, j] = 0.0
+        Q[i, i] = 1.0
+    for k in range(6):
+        below = 0.0
+        for i in range(k + 1, 8):
+            below += M[i, k] * M[i, k]
+        norm2 = M[k, k] * M[k, k] + below
+        if norm2 == 0.0:
+            continue
+        norm = math.sqrt(norm2)
+        alpha = -norm if M[k, k] >= 0.0 else norm
+        v[k] = M[k, k] - alpha
+        for i in range(k + 1, 8):
+            v[i] = M[i, k]
+        vv = v[k] * v[k] + below
+        if vv == 0.0:
+            continue
+        beta = 2.0 / vv
+        M[k, k] = alpha
+        for i in range(k + 1, 8):
+            M[i, k] = 0.0
+        for j in range(k + 1, 6):
+            dot = 0.0
+            for i in range(k, 8):
+                dot += v[i] * M[i, j]
+            dot *= beta
+            for i in range(k, 8):
+                M[i, j] -= dot * v[i]
+        for i in range(8):
+            dot = 0.0
+            for j in range(k, 8):
+                dot += Q[i, j] * v[j]
+            dot *= beta
+            for j in range(k, 8):
+                Q[i, j] -= dot * v[j]
+
+
+@numba.njit(**_INLINE)
+def _rotation(alpha, beta, gamma):
+    """(c, s, t) of the Jacobi rotation that orthogonalises two columns with squared norms
+    alpha, beta and inner product gamma; the identity (1, 0, 0) when they are orthogonal to
+    |cos| <= 1e-15. Branch-free, so that the three rotations of a round overlap."""
+    rotate = gamma * gamma > _JACOBI_TOLERANCE2 * (alpha * beta)
+    g = gamma if rotate else 1.0
+    zeta = (beta - alpha) / (2.0 * g)
+    t = 1.0 / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+    t = (-t if zeta < 0.0 else t) if rotate else 0.0
+    c = 1.0 / math.sqrt(1.0 + t * t)
+    return c, c * t, t, rotate
+
+
+@numba.njit(**_INLINE)
+def _rotate(C, p, q, c, s):
+    for i in range(8):
+        xp = C[p, i]
+        xq = C[q, i]
+        C[p, i] = c * xp - s * xq
+        C[q, i] = s * xp + c * xq
+
+
+@numba.njit(**_INLINE)
+def _dot8(C, p, q):
+    acc = 0.0
+    for i in range(8):
+        acc += C[p, i] * C[q, i]
+    return acc
+
+
+@numba.njit(**_JIT)
+def _jacobi(C, ncols, order, d, sv):
+    """One-sided Jacobi on the columns C[0:ncols] (each column stored as a row of 8, zero
+    padded) until every pair has |cos| <= 1e-15; singular values (the final column norms)
+    into sv[:ncols], descending; d (8,) scratch. `order` lists the pairs in rounds of three
+    disjoint pairs (round robin), processed together: their rotations are independent."""
+    for sweep in range(_JACOBI_MAX_SWEEPS):
+        for j in range(ncols):
+            d[j] = _dot8(C, j, j)
+        rotated = False
+        for r in range(order.shape[0] // 3):
+            p0, q0 = order[3 * r, 0], order[3 * r, 1]
+            p1, q1 = order[3 * r + 1, 0], order[3 * r + 1, 1]
+            p2, q2 = order[3 * r + 2, 0], order[3 * r + 2, 1]
+            g0 = _dot8(C, p0, q0)
+            g1 = _dot8(C, p1, q1)
+            g2 = _dot8(C, p2, q2)
+            c0, s0, t0, r0 = _rotation(d[p0], d[q0], g0)
+            c1, s1, t1, r1 = _rotation(d[p1], d[q1], g1)
+            c2, s2, t2, r2 = _rotation(d[p2], d[q2], g2)
+            if r0:
+                _rotate(C, p0, q0, c0, s0)
+                d[p0] -= t0 * g0
+                d[q0] += t0 * g0
+            if r1:
+                _rotate(C, p1, q1, c1, s1)
+                d[p1] -= t1 * g1
+                d[q1] += t1 * g1
+            if r2:
+                _rotate(C, p2, q2, c2, s2)
+                d[p2] -= t2 * g2
+                d[q2] += t2 * g2
+            rotated = rotated or r0 or r1 or r2
+        if not rotated:
+            break
+    for j in range(ncols):
+        sv[j] = math.sqrt(_dot8(C, j, j))
+    for j in range(1, ncols):
+        key = sv[j]
+        i = j - 1
+        while i >= 0 and sv[i] < key:
+            sv[i + 1] = sv[i]
+            i -= 1
+        sv[i + 1] = key
+
+
+@numba.njit(**_JIT)
+def _load_columns(X, n, C):
+    """C[j, :n] = column j of X (n x n), zero padded to 8."""
+    for j in range(8):
+        for i in range(8):
+            C[j, i] = X[i, j] if (i < n and j < n) else 0.0
+
+
+@numba.njit(**_JIT)
+def _gram_minus_shift_is_pd(T, shift2, G):
+    """True when T^T T - shift2 I (T 7 x 7 upper triangular) is positive definite, i.e. a
+    Cholesky factorisation succeeds; G (8, 8) scratch."""
+    for i in range(7):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(j + 1):
+                acc += T[k, i] * T[k, j]
+            G[i, j] = acc
+        G[i, i] -= shift2
+    for j in range(7):
+        diag = G[j, j]
+        for k in range(j):
+            diag -= G[j, k] * G[j, k]
+        if not diag > 0.0:
+            return False
+        diag = math.sqrt(diag)
+        G[j, j] = diag
+        for i in range(j + 1, 7):
+            acc = G[i, j]
+            for k in range(j):
+                acc -= G[i, k] * G[j, k]
+            G[i, j] = acc / diag
+    return True
+
+
+# ---------------------------------------------------------------------------------------------
+# Scratch arrays of one thread.
+
+W_CAPS, W_OFFSETS, W_UNITS, W_M, W_Q, W_T, W_C, W_SVT, W_SVR, W_D, W_SOA = range(11)
+W_VX, W_VY, W_OK, W_IDX, W_ANGLE, W_LO, W_HI, W_TAU, W_COL6, W_W, W_Y, W_R, W_THETA = \
+    range(11, 24)
+
+
+@numba.njit(**_JIT)
+def _make_work(n_caps, n_pairs):
+    return (np.empty((n_caps, 6)),          # capsule core segments [start, end]
+            np.empty((8, 3)),               # b_i = B_i - O2
+            np.empty((8, 3)),               # u_i
+            np.empty((8, 6)),               # A^T, then [R; 0]
+            np.empty((8, 8)),               # Q
+            np.empty((7, 7)),               # T
+            np.empty((8, 8)),               # Jacobi columns / Cholesky scratch
+            np.empty(8),                    # sigma(T)
+            np.empty(8),                    # sigma(R)
+            np.empty(8),                    # Jacobi norms / QR vector
+            np.empty((12, n_pairs)),        # pair end points, structure of arrays
+            np.empty(N_VERTICES),           # candidate vertices x
+            np.empty(N_VERTICES),           # candidate vertices y
+            np.empty(N_VERTICES),           # 1.0 where a candidate is a polygon vertex
+            np.empty(N_VERTICES, dtype=np.int64),   # polygon vertex indices
+            np.empty(N_VERTICES),           # their angles
+            np.empty(8),                    # lo
+            np.empty(8),                    # hi
+            np.empty(8),                    # tau
+            np.empty(8),                    # column 6 of J
+            np.empty(6),                    # wrench
+            np.empty(6),                    # triangular-solve vector
+            np.empty(6),                    # residual
+            np.empty(8))                    # row angles / norms
+
+
+# ---------------------------------------------------------------------------------------------
+# The stages of one pose.
+
+@numba.njit(**_JIT)
+def _kinematics(pose, geo, segs, work, row):
+    """IK into row (q, limit flags), capsule segments, b_i, u_i, A^T, column 6 of J.
+    Returns R (row-major, 9 values) and R u23 as a 12-tuple."""
+    caps, offsets, units, M, col6 = work[W_CAPS], work[W_OFFSETS], work[W_UNITS], \
+        work[W_M], work[W_COL6]
+    x, y, z = pose[0], pose[1], pose[2]
+    s23 = pose[6]
+    cx, cy, cz = math.cos(pose[3]), math.cos(pose[4]), math.cos(pose[5])
+    sx, sy, sz = math.sin(pose[3]), math.sin(pose[4]), math.sin(pose[5])
+    r00 = cy * cz
+    r01 = -cy * sz
+    r02 = sy
+    r10 = cx * sz + sx * sy * cz
+    r11 = cx * cz - sx * sy * sz
+    r12 = -sx * cy
+    r20 = sx * sz - cx * sy * cz
+    r21 = sx * cz + cx * sy * sz
+    r22 = cx * cy
+    ax23, ay23, az23 = geo[G_AXIS], geo[G_AXIS + 1], geo[G_AXIS + 2]
+    awx = r00 * ax23 + r01 * ay23 + r02 * az23
+    awy = r10 * ax23 + r11 * ay23 + r12 * az23
+    awz = r20 * ax23 + r21 * ay23 + r22 * az23
+    lmin, lmax = geo[G_LMIN], geo[G_LMAX]
+    for k in range(8):
+        up = geo[G_UPPER + k]
+        lx = geo[G_LOCAL + 3 * k] + s23 * ax23 * up
+        ly = geo[G_LOCAL + 3 * k + 1] + s23 * ay23 * up
+        lz = geo[G_LOCAL + 3 * k + 2] + s23 * az23 * up
+        bx = r00 * lx + r01 * ly + r02 * lz
+        by = r10 * lx + r11 * ly + r12 * lz
+        bz = r20 * lx + r21 * ly + r22 * lz
+        offsets[k, 0] = bx
+        offsets[k, 1] = by
+        offsets[k, 2] = bz
+        px, py, pz = x + bx, y + by, z + bz                  # anchor B_k
+        fx, fy, fz = geo[G_FRAME + 3 * k], geo[G_FRAME + 3 * k + 1], geo[G_FRAME + 3 * k + 2]
+        vx, vy, vz = fx - px, fy - py, fz - pz
+        length = math.sqrt(vx * vx + vy * vy + vz * vz)
+        ux, uy, uz = 0.0, 0.0, 0.0
+        if length > 0.0:
+            ux, uy, uz = vx / length, vy / length, vz / length
+        units[k, 0] = ux
+        units[k, 1] = uy
+        units[k, 2] = uz
+        row[O_Q + k] = length
+        row[O_LENGTH_OK + k] = 1.0 if (length >= lmin and length <= lmax) else 0.0
+        caps[k, 0] = fx
+        caps[k, 1] = fy
+        caps[k, 2] = fz
+        caps[k, 3] = px
+        caps[k, 4] = py
+        caps[k, 5] = pz
+        M[k, 0] = -ux                                       # row k of A^T: -[u; b x u]
+        M[k, 1] = -uy
+        M[k, 2] = -uz
+        M[k, 3] = -(by * uz - bz * uy)
+        M[k, 4] = -(bz * ux - bx * uz)
+        M[k, 5] = -(bx * uy - by * ux)
+        col6[k] = -(ux * awx + uy * awy + uz * awz) * up
+    row[O_Q + 8] = s23
+    row[O_STROKE_OK] = 1.0 if (s23 >= geo[G_SMIN] and s23 <= geo[G_SMAX]) else 0.0
+    nseg = segs.shape[0]
+    for s in range(nseg):
+        a, b = segs[s, 0], segs[s, 1]
+        for c in range(3):
+            caps[8 + s, c] = caps[a, 3 + c]
+            caps[8 + s, 3 + c] = caps[b, 3 + c]
+    col = geo[G_COLUMN]
+    last = 8 + nseg
+    caps[last, 0] = x
+    caps[last, 1] = y
+    caps[last, 2] = z
+    caps[last, 3] = x + col * awx
+    caps[last, 4] = y + col * awy
+    caps[last, 5] = z + col * awz
+    return (r00, r01, r02, r10, r11, r12, r20, r21, r22, awx, awy, awz)
+
+
+@numba.njit(**_JIT)
+def _factorise(work):
+    """QR of A^T and the triangle T with sigma(T) = sigma(J)."""
+    M, Q, T, col6 = work[W_M], work[W_Q], work[W_T], work[W_COL6]
+    _householder_qr_8x6(M, Q, work[W_D])
+    for i in range(7):
+        for j in range(7):
+            T[i, j] = M[i, j] if (i < 6 and j < 6 and j >= i) else 0.0
+    tail = 1.0
+    for j in range(8):
+        d = 0.0
+        for k in range(8):
+            d += Q[k, j] * col6[k]
+        if j < 6:
+            T[j, 6] = d
+        else:
+            tail += d * d
+    T[6, 6] = math.sqrt(tail)
+
+
+@numba.njit(**_JIT)
+def _sigma_r(work):
+    """sigma(R) = sigma(A) into work[W_SVR] (exact path)."""
+    C = work[W_C]
+    _load_columns(work[W_M], 6, C)
+    _jacobi(C, 6, _ORDER_6, work[W_D], work[W_SVR])
+
+
+@numba.njit(**_JIT)
+def _rank_and_margin(work, lower7, upper1):
+    """(rank of A, force-closure margin) as statics.force_closure. lower7 / upper1: a lower
+    bound on sigma_7(T) and an upper bound on sigma_1(T) (they bound sigma_6(A) from below,
+    sigma_1(A) from above); R's own singular values are computed only if the bounds leave
+    the rank or the noise band undecided."""
+    svr = work[W_SVR]
+    exact = False
+    if lower7 > _RANK_TOLERANCE * upper1 * (1.0 + _BOUND_SLACK):
+        rank = 6
+    else:
+        _sigma_r(work)
+        exact = True
+        rank = 0
+        if svr[0] > 0.0:
+            for i in range(6):
+                if svr[i] > _RANK_TOLERANCE * svr[0]:
+                    rank += 1
+    if rank != 6:
+        return rank, -1.0
+    margin = _sector_margin(work[W_Q], work[W_THETA])
+    if not exact and abs(margin) <= _MARGIN_NOISE * (upper1 / lower7) * (1.0 + _BOUND_SLACK):
+        _sigma_r(work)
+        exact = True
+    if exact and abs(margin) <= _MARGIN_NOISE * (svr[0] / svr[5]):
+        margin = 0.0
+    return rank, margin
+
+
+@numba.njit(**_JIT)
+def _sector_margin(Q, theta):
+    """statics.sector_margin of the null-space rows n_k = Q[k, 6:8]; theta (8,) scratch.
+    (Row norms compared squared: only the 1e-10 zero-row test uses them.)"""
+    norm2_max = 0.0
+    k_max = 0
+    for k in range(8):
+        nrm2 = Q[k, 6] * Q[k, 6] + Q[k, 7] * Q[k, 7]
+        if nrm2 > norm2_max:
+            norm2_max = nrm2
+            k_max = k
+    reference = math.atan2(Q[k_max, 7], Q[k_max, 6])
+    any_zero = False
+    for k in range(8):
+        if Q[k, 6] * Q[k, 6] + Q[k, 7] * Q[k, 7] <= _ZERO_ROW_TOLERANCE ** 2 * norm2_max:
+            any_zero = True
+            theta[k] = reference
+        else:
+            theta[k] = math.atan2(Q[k, 7], Q[k, 6])
+    for j in range(1, 8):
+        key = theta[j]
+        i = j - 1
+        while i >= 0 and theta[i] > key:
+            theta[i + 1] = theta[i]
+            i -= 1
+        theta[i + 1] = key
+    gap = theta[0] + 2.0 * math.pi - theta[7]
+    for k in range(7):
+        gap = max(gap, theta[k + 1] - theta[k])
+    margin = -math.cos(0.5 * gap)
+    if any_zero:
+        margin = min(margin, 0.0)
+    return margin
+
+
+@numba.njit(**_JIT)
+def _load(pose, geo, rot, w):
+    """Gravity wrench of both bodies about O2 plus the external one into w (6); returns the
+    weight of body 3 (3-tuple, N), as loads.gravity_wrenches."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, awx, awy, awz = rot
+    gx, gy, gz = geo[G_GRAV], geo[G_GRAV + 1], geo[G_GRAV + 2]
+    m2, m3 = geo[G_MASS2], geo[G_MASS3]
+    c2x, c2y, c2z = geo[G_COM2], geo[G_COM2 + 1], geo[G_COM2 + 2]
+    c3x, c3y, c3z = geo[G_COM3], geo[G_COM3 + 1], geo[G_COM3 + 2]
+    a2x = r00 * c2x + r01 * c2y + r02 * c2z
+    a2y = r10 * c2x + r11 * c2y + r12 * c2z
+    a2z = r20 * c2x + r21 * c2y + r22 * c2z
+    x, y, z, s23 = pose[0], pose[1], pose[2], pose[6]
+    a3x = ((x + s23 * awx) - x) + (r00 * c3x + r01 * c3y + r02 * c3z)
+    a3y = ((y + s23 * awy) - y) + (r10 * c3x + r11 * c3y + r12 * c3z)
+    a3z = ((z + s23 * awz) - z) + (r20 * c3x + r21 * c3y + r22 * c3z)
+    f2x, f2y, f2z = m2 * gx, m2 * gy, m2 * gz
+    f3x, f3y, f3z = m3 * gx, m3 * gy, m3 * gz
+    w[0] = f2x + f3x
+    w[1] = f2y + f3y
+    w[2] = f2z + f3z
+    w[3] = (a2y * f2z - a2z * f2y) + (a3y * f3z - a3z * f3y)
+    w[4] = (a2z * f2x - a2x * f2z) + (a3z * f3x - a3x * f3z)
+    w[5] = (a2x * f2y - a2y * f2x) + (a3x * f3y - a3y * f3x)
+    for i in range(6):
+        w[i] += geo[G_EXT + i]
+    return f3x, f3y, f3z
+
+
+@numba.njit(**_JIT)
+def _apply_pinv(M, Q, rhs, y, out, accumulate):
+    """out (+)= A^+ rhs = Q1 R^-T rhs (R in M[:6]); y (6,) scratch."""
+    for i in range(6):
+        acc = rhs[i]
+        for j in range(i):
+            acc -= M[j, i] * y[j]
+        y[i] = acc / M[i, i]
+    for k in range(8):
+        acc = 0.0
+        for j in range(6):
+            acc += Q[k, j] * y[j]
+        out[k] = out[k] + acc if accumulate else acc
+
+
+@numba.njit(**_JIT)
+def _polygon(work, geo, centroid):
+    """The feasible tension polygon {lambda : lo <= N lambda <= hi} (statics._pair_vertices,
+    _inside_slabs): marks the valid candidate vertices; returns their number. tau_p must be
+    in work[W_TAU]. With centroid True, also moves tau to the barycentric tensions."""
+    Q, vx_, vy_, ok = work[W_Q], work[W_VX], work[W_VY], work[W_OK]
+    lo, hi, tau = work[W_LO], work[W_HI], work[W_TAU]
+    tmin, tmax = geo[G_TMIN], geo[G_TMAX]
+    big = 1.0
+    for k in range(8):
+        lo[k] = tmin - tau[k]
+        hi[k] = tmax - tau[k]
+        big = max(big, max(abs(lo[k]), abs(hi[k])))
+    tol = _CONSTRAINT_TOLERANCE * big
+    norms = work[W_THETA]
+    for k in range(8):
+        norms[k] = math.sqrt(Q[k, 6] * Q[k, 6] + Q[k, 7] * Q[k, 7])
+    for q in range(_PAIR_A.shape[0]):
+        a = _PAIR_A[q]
+        b = _PAIR_B[q]
+        na0, na1, nb0, nb1 = Q[a, 6], Q[a, 7], Q[b, 6], Q[b, 7]
+        det = na0 * nb1 - na1 * nb0
+        parallel = not abs(det) > _PARALLEL_TOLERANCE * (norms[a] * norms[b])
+        # one division per pair (numpy divides each vertex: results differ in the last bit)
+        inv = 0.0 if parallel else 1.0 / det
+        okv = 0.0 if parallel else 1.0
+        for choice in range(4):
+            ca = hi[a] if choice >= 2 else lo[a]
+            cb = hi[b] if (choice & 1) else lo[b]
+            v = 4 * q + choice
+            vx_[v] = (ca * nb1 - cb * na1) * inv
+            vy_[v] = (na0 * cb - nb0 * ca) * inv
+            ok[v] = okv
+    for k in range(8):            # inner loop over candidates: vectorised
+        n0, n1 = Q[k, 6], Q[k, 7]
+        low, high = lo[k] - tol, hi[k] + tol
+        for v in range(N_VERTICES):
+            value = n0 * vx_[v] + n1 * vy_[v]
+            inside = value >= low and value <= high
+            ok[v] = ok[v] if inside else 0.0
+    count = 0
+    idx = work[W_IDX]
+    for v in range(N_VERTICES):
+        if ok[v] != 0.0:
+            idx[count] = v
+            count += 1
+    if count == 0 or not centroid:
+        return count
+    # area centroid (statics._polygon_centroid): mean, angle sort, shoelace
+    angle = work[W_ANGLE]
+    mx = 0.0
+    my = 0.0
+    for i in range(count):
+        mx += vx_[idx[i]]
+        my += vy_[idx[i]]
+    mx /= count
+    my /= count
+    for i in range(count):
+        v = idx[i]
+        vx_[v] -= mx
+        vy_[v] -= my
+        angle[v] = math.atan2(vy_[v], vx_[v])
+    for j in range(1, count):
+        key = idx[j]
+        key_angle = angle[key]
+        i = j - 1
+        while i >= 0 and angle[idx[i]] > key_angle:
+            idx[i + 1] = idx[i]
+            i -= 1
+        idx[i + 1] = key
+    area2 = 0.0
+    sx = 0.0
+    sy = 0.0
+    extent2 = 0.0
+    for i in range(count):
+        p = idx[i]
+        q = idx[(i + 1) % count]
+        cross = vx_[p] * vy_[q] - vx_[q] * vy_[p]
+        area2 += cross
+        sx += (vx_[p] + vx_[q]) * cross
+        sy += (vy_[p] + vy_[q]) * cross
+        extent2 = max(extent2, vx_[p] * vx_[p] + vy_[p] * vy_[p])
+    lx, ly = mx, my
+    if not abs(area2) <= _DEGENERATE_AREA_TOLERANCE * extent2:
+        lx = mx + sx / (3.0 * area2)
+        ly = my + sy / (3.0 * area2)
+    for k in range(8):
+        tau[k] += Q[k, 6] * lx + Q[k, 7] * ly
+    return count
+
+
+@numba.njit(**_JIT)
+def _refine(work):
+    """One step of iterative refinement: tau += A^+ (w - A tau)."""
+    units, offsets, tau, w, r = work[W_UNITS], work[W_OFFSETS], work[W_TAU], work[W_W], \
+        work[W_R]
+    for i in range(6):
+        r[i] = w[i]
+    for k in range(8):
+        ux, uy, uz = units[k, 0], units[k, 1], units[k, 2]
+        bx, by, bz = offsets[k, 0], offsets[k, 1], offsets[k, 2]
+        t = tau[k]
+        r[0] += ux * t
+        r[1] += uy * t
+        r[2] += uz * t
+        r[3] += (by * uz - bz * uy) * t
+        r[4] += (bz * ux - bx * uz) * t
+        r[5] += (bx * uy - by * ux) * t
+    _apply_pinv(work[W_M], work[W_Q], r, work[W_Y], tau, True)
+
+
+@numba.njit(**_JIT)
+def _check_into(pose, geo, segs, pairs, rsum, row, work):
+    """Every figure of one pose into `row` (layout O_*): 0, or -1 for a non-finite pose."""
+    for i in range(7):
+        if not math.isfinite(pose[i]):
+            return -1
+    rot = _kinematics(pose, geo, segs, work, row)
+    _clearances(work[W_CAPS], pairs, rsum, work[W_SOA], row)
+    _factorise(work)
+    svt = work[W_SVT]
+    _load_columns(work[W_T], 7, work[W_C])
+    _jacobi(work[W_C], 7, _ORDER_7, work[W_D], svt)
+    row[O_SIGMA] = svt[6]
+    row[O_COND] = svt[0] / svt[6] if svt[6] > 0.0 else np.inf
+    rank, margin = _rank_and_margin(work, svt[6], svt[0])
+    row[O_RANK] = rank
+    row[O_MARGIN] = margin
+    f3x, f3y, f3z = _load(pose, geo, rot, work[W_W])
+    feasible = False
+    if rank == 6:
+        tau = work[W_TAU]
+        _apply_pinv(work[W_M], work[W_Q], work[W_W], work[W_Y], tau, False)
+        if _polygon(work, geo, True) > 0:
+            feasible = True
+            _refine(work)
+    units = work[W_UNITS]
+    if feasible:
+        tau = work[W_TAU]
+        fx, fy, fz = 0.0, 0.0, 0.0
+        for k in range(8):
+            row[O_TAU + k] = tau[k]
+            if geo[G_UPPER + k] != 0.0:
+                fx += tau[k] * units[k, 0]
+                fy += tau[k] * units[k, 1]
+                fz += tau[k] * units[k, 2]
+        row[O_ZETA] = (fx + f3x) * rot[9] + (fy + f3y) * rot[10] + (fz + f3z) * rot[11]
+    else:
+        for k in range(8):
+            row[O_TAU + k] = np.nan
+        row[O_ZETA] = np.nan
+    row[O_FEASIBLE] = 1.0 if feasible else 0.0
+    row[O_FALLBACK] = 0.0 if rank == 6 else 1.0
+    bits = 0
+    limit = row[O_STROKE_OK] == 0.0
+    for k in range(8):
+        limit = limit or row[O_LENGTH_OK + k] == 0.0
+    if limit:
+        bits |= BIT_LIMIT
+    if row[O_MIN_CLEAR] <= geo[G_THR_CLEAR]:
+        bits |= BIT_COLLISION
+    if not row[O_SIGMA] > geo[G_THR_SIGMA]:
+        bits |= BIT_JACOBIAN
+    if not margin > geo[G_THR_FC]:
+        bits |= BIT_FORCE_CLOSURE
+    if not feasible:
+        bits |= BIT_WRENCH
+    row[O_BITS] = bits
+    return 0
+
+
+@numba.njit(**_JIT)
+def _safe_into(pose, geo, segs, pairs, rsum, row, work):
+    """The verdict only, cheapest criteria first, stopping at the first failure: 1 safe,
+    0 unsafe, -1 non-finite pose, 2 undecided here (rank(A) < 6 with a force-closure
+    threshold below -1: the caller asks check_poses). Same decisions as `_check_into`."""
+    for i in range(7):
+        if not math.isfinite(pose[i]):
+            return -1
+    rot = _kinematics(pose, geo, segs, work, row)
+    if row[O_STROKE_OK] == 0.0:
+        return 0
+    for k in range(8):
+        if row[O_LENGTH_OK + k] == 0.0:
+            return 0
+    _factorise(work)
+    # sigma_min(J) > t: a Cholesky of T^T T - s^2 I proves it, with s^2 = (t (1 + slack))^2
+    # plus a bound on the rounding of T^T T (1e-14 |T|_F^2 >> 7 eps |T|_F^2); t is then a
+    # lower bound on sigma_7(T). Otherwise Jacobi decides, as in the full check.
+    T = work[W_T]
+    thr = geo[G_THR_SIGMA]
+    frob2 = 0.0
+    for i in range(7):
+        for j in range(i, 7):
+            frob2 += T[i, j] * T[i, j]
+    upper1 = math.sqrt(frob2) * (1.0 + _BOUND_SLACK)      # >= sigma_1(T)
+    shift2 = (thr * (1.0 + _BOUND_SLACK)) ** 2 + 1e-14 * frob2
+    if thr > 0.0 and _gram_minus_shift_is_pd(T, shift2, work[W_C]):
+        lower7 = thr
+    else:
+        svt = work[W_SVT]
+        _load_columns(T, 7, work[W_C])
+        _jacobi(work[W_C], 7, _ORDER_7, work[W_D], svt)
+        if not svt[6] > thr:
+            return 0
+        lower7 = svt[6]
+        upper1 = svt[0]
+    rank, margin = _rank_and_margin(work, lower7, upper1)
+    if not margin > geo[G_THR_FC]:
+        return 0
+    if rank != 6:
+        return 2
+    _load(pose, geo, rot, work[W_W])
+    _apply_pinv(work[W_M], work[W_Q], work[W_W], work[W_Y], work[W_TAU], False)
+    if _polygon(work, geo, False) == 0:
+        return 0
+    _clearances(work[W_CAPS], pairs, rsum, work[W_SOA], row)
+    if row[O_MIN_CLEAR] <= geo[G_THR_CLEAR]:
+        return 0
+    return 1
+
+
+@numba.njit(**_JIT)
+def check_one(pose, geo, segs, pairs, rsum, row):
+    """One pose (7,) into row (O_CLEAR + n_pairs,); see `_check_into`."""
+    work = _make_work(9 + segs.shape[0], pairs.shape[0])
+    return _check_into(pose, geo, segs, pairs, rsum, row, work)
+
+
+_CHUNK = 256
+
+
+@numba.njit(**_JIT)
+def _check_range(poses, geo, segs, pairs, rsum, rows, start, stop):
+    """Poses start..stop-1 into rows; the index of the first non-finite pose, or -1."""
+    work = _make_work(9 + segs.shape[0], pairs.shape[0])
+    bad = -1
+    for p in range(start, stop):
+        if _check_into(poses[p], geo, segs, pairs, rsum, rows[p], work) != 0 and bad < 0:
+            bad = p
+    return bad
+
+
+@numba.njit(**_JIT)
+def _safe_range(poses, geo, segs, pairs, rsum, out, start, stop):
+    work = _make_work(9 + segs.shape[0], pairs.shape[0])
+    row = np.empty(O_CLEAR + pairs.shape[0])
+    for p in range(start, stop):
+        out[p] = _safe_into(poses[p], geo, segs, pairs, rsum, row, work)
+
+
+@numba.njit(**_JIT)
+def check_many(poses, geo, segs, pairs, rsum, rows):
+    """Poses (P, 7) into rows (P, W), one thread. Returns the index of the first non-finite
+    pose, or -1."""
+    return _check_range(poses, geo, segs, pairs, rsum, rows, 0, poses.shape[0])
+
+
+@numba.njit(**_JIT)
+def safe_many(poses, geo, segs, pairs, rsum, out):
+    """Verdicts of poses (P, 7) into out (P,) int8 (see `_safe_into`), one thread."""
+    _safe_range(poses, geo, segs, pairs, rsum, out, 0, poses.shape[0])
+
+
+@numba.njit(parallel=True, **_JIT)
+def check_many_parallel(poses, geo, segs, pairs, rsum, rows):
+    """`check_many` with prange over chunks of 256 poses (numba's thread count)."""
+    count = poses.shape[0]
+    chunks = (count + _CHUNK - 1) // _CHUNK
+    status = np.full(chunks, -1, dtype=np.int64)
+    for c in numba.prange(chunks):
+        status[c] = _check_range(poses, geo, segs, pairs, rsum, rows, c * _CHUNK,
+                                 min(count, (c + 1) * _CHUNK))
+    for c in range(chunks):
+        if status[c] >= 0:
+            return status[c]
+    return -1
+
+
+@numba.njit(parallel=True, **_JIT)
+def safe_many_parallel(poses, geo, segs, pairs, rsum, out):
+    """`safe_many` with prange over chunks of 256 poses."""
+    count = poses.shape[0]
+    chunks = (count + _CHUNK - 1) // _CHUNK
+    for c in numba.prange(chunks):
+        _safe_range(poses, geo, segs, pairs, rsum, out, c * _CHUNK, min(count, (c + 1) * _CHUNK))
+
+
+@numba.njit(**_JIT)
+def safe_one(pose, geo, segs, pairs, rsum):
+    """The verdict of one pose (see `_safe_into`)."""
+    work = _make_work(9 + segs.shape[0], pairs.shape[0])
+    row = np.empty(O_CLEAR + pairs.shape[0])
+    return _safe_into(pose, geo, segs, pairs, rsum, row, work)
+
+
+# ---------------------------------------------------------------------------------------------
+# Python API
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class FastResult:
+    """Every figure of the safety check of one pose (names and units as in `SafetyReport`).
+
+    row: the packed float64 result (layout `ROW_FIELDS`, clearances from index O_CLEAR on).
+    """
+
+    row: np.ndarray
+    thresholds: SafetyThresholds
+
+    @property
+    def actuator_positions(self) -> np.ndarray:
+        """q (9,): cable lengths then the stroke s23, m."""
+        return self.row[O_Q:O_Q + 9]
+
+    @property
+    def clearance_m(self) -> np.ndarray:
+        """(n_pairs,) eps of every pair (collision_model order), m."""
+        return self.row[O_CLEAR:]
+
+    @property
+    def min_clearance_m(self) -> float:
+        return float(self.row[O_MIN_CLEAR])
+
+    @property
+    def sigma_min(self) -> float:
+        return float(self.row[O_SIGMA])
+
+    @property
+    def condition_number(self) -> float:
+        return float(self.row[O_COND])
+
+    @property
+    def force_closure_margin(self) -> float:
+        return float(self.row[O_MARGIN])
+
+    @property
+    def force_closure_rank(self) -> int:
+        return int(self.row[O_RANK])
+
+    @property
+    def tensions_n(self) -> np.ndarray:
+        """(8,) N, NaN where infeasible."""
+        return self.row[O_TAU:O_TAU + 8]
+
+    @property
+    def prismatic_force_n(self) -> float:
+        return float(self.row[O_ZETA])
+
+    @property
+    def wrench_feasible(self) -> bool:
+        return bool(self.row[O_FEASIBLE])
+
+    @property
+    def stroke_within(self) -> bool:
+        return bool(self.row[O_STROKE_OK])
+
+    @property
+    def cable_length_within(self) -> np.ndarray:
+        return self.row[O_LENGTH_OK:O_LENGTH_OK + 8] != 0.0
+
+    @property
+    def reference_fallback(self) -> bool:
+        """True when rank(A) < 6 and tensions/zeta_9/feasibility came from check_poses."""
+        return bool(self.row[O_FALLBACK])
+
+    @property
+    def verdict_bits(self) -> int:
+        """Bit k set = criterion safety.CRITERIA[k] failed."""
+        return int(self.row[O_BITS])
+
+    @property
+    def failed(self) -> tuple[str, ...]:
+        bits = self.verdict_bits
+        return tuple(c for k, c in enumerate(CRITERIA) if bits >> k & 1)
+
+    @property
+    def limit_violation(self) -> bool:
+        return bool(self.verdict_bits & BIT_LIMIT)
+
+    @property
+    def collision(self) -> bool:
+        return bool(self.verdict_bits & BIT_COLLISION)
+
+    @property
+    def jacobian_singular(self) -> bool:
+        return bool(self.verdict_bits & BIT_JACOBIAN)
+
+    @property
+    def force_closure_singular(self) -> bool:
+        return bool(self.verdict_bits & BIT_FORCE_CLOSURE)
+
+    @property
+    def wrench_infeasible(self) -> bool:
+        return bool(self.verdict_bits & BIT_WRENCH)
+
+    @property
+    def safe(self) -> bool:
+        return self.verdict_bits == 0
+
+
+def _serial(count: int) -> bool:
+    """One thread for small batches or when numba is set to one thread (the parallel
+    kernels are compiled only when first used)."""
+    return count <= 2 * _CHUNK or numba.get_num_threads() == 1
+
+
+class FastChecker:
+    """The compiled safety check for one manipulator (m = 8) and one set of thresholds.
+
+    external_wrench: optional constant (6,) [N; N m about O2, CS1] added to gravity, as
+    `check_poses(..., external_wrench=...)`.
+    """
+
+    def __init__(self, manipulator: Manipulator, thresholds: SafetyThresholds | None = None,
+                 external_wrench=None):
+        if manipulator.cable_count != M_CABLES:
+            raise ValueError(f'FastChecker: needs m = 8 cables, the manipulator '
+                             f"'{manipulator.name}' has {manipulator.cable_count}")
+        self.manipulator = manipulator
+        self.thresholds = thresholds or SafetyThresholds()
+        model = collision_model(manipulator)
+        self.pair_names = model.pair_names
+        geo = np.zeros(G_SIZE)
+        geo[G_FRAME:G_FRAME + 24] = manipulator.frame_points_m.ravel()
+        geo[G_LOCAL:G_LOCAL + 24] = manipulator.anchors_local_m.ravel()
+        geo[G_UPPER:G_UPPER + 8] = manipulator.upper_mask
+        geo[G_AXIS:G_AXIS + 3] = manipulator.prismatic_axis
+        geo[G_COM2:G_COM2 + 3] = manipulator.com_body2_m
+        geo[G_COM3:G_COM3 + 3] = manipulator.com_body3_m
+        geo[G_MASS2] = manipulator.mass_body2_kg
+        geo[G_MASS3] = manipulator.mass_body3_kg
+        geo[G_GRAV:G_GRAV + 3] = manipulator.gravity_mps2
+        geo[G_COLUMN] = manipulator.column_length_m
+        geo[G_SMIN] = manipulator.stroke_min_m
+        geo[G_SMAX] = manipulator.stroke_max_m
+        geo[G_LMIN] = manipulator.cable_length_min_m
+        geo[G_LMAX] = manipulator.cable_length_max_m
+        geo[G_TMIN] = manipulator.tension_min_n
+        geo[G_TMAX] = manipulator.tension_max_n
+        geo[G_THR_CLEAR] = self.thresholds.clearance_min_m
+        geo[G_THR_SIGMA] = self.thresholds.sigma_min_threshold
+        geo[G_THR_FC] = self.thresholds.force_closure_margin_min
+        self.external_wrench = None
+        if external_wrench is not None:
+            ext = np.asarray(external_wrench, dtype=float)
+            if ext.shape != (6,) or not np.all(np.isfinite(ext)):
+                raise ValueError('external_wrench: expected 6 finite numbers')
+            geo[G_EXT:G_EXT + 6] = ext
+            self.external_wrench = ext
+        self._geo = geo
+        self._segs = np.array(model.platform_segments, dtype=np.int64).reshape(-1, 2)
+        self._pairs = np.stack([model.pair_first, model.pair_second], axis=1).astype(np.int64)
+        self._rsum = np.array(model.pair_radius_sum_m, dtype=float)
+        self.width = O_CLEAR + len(self.pair_names)
+
+    # -- one pose ---------------------------------------------------------------------------
+    def check_row(self, pose) -> np.ndarray:
+        """The packed result row of one pose (no reference fallback applied)."""
+        pose = np.ascontiguousarray(pose, dtype=np.float64)
+        if pose.shape != (7,):
+            raise ValueError(f'pose: expected shape (7,), got {pose.shape}')
+        row = np.empty(self.width)
+        if check_one(pose, self._geo, self._segs, self._pairs, self._rsum, row) != 0:
+            raise ValueError('pose: contains NaN or inf')
+        return row
+
+    def check(self, pose) -> FastResult:
+        """Every figure of the safety check of one pose (7,)."""
+        row = self.check_row(pose)
+        if row[O_FALLBACK]:
+            self._reference_tensions(np.asarray(pose, dtype=float)[None], row[None])
+        return FastResult(row, self.thresholds)
+
+    # -- batches ----------------------------------------------------------------------------
+    def check_rows(self, poses) -> np.ndarray:
+        """Packed rows (P, width) of poses (P, 7), reference fallback applied."""
+        poses = np.ascontiguousarray(poses, dtype=np.float64)
+        if poses.ndim != 2 or poses.shape[1] != 7:
+            raise ValueError(f'poses: expected shape (P, 7), got {poses.shape}')
+        rows = np.empty((poses.shape[0], self.width))
+        kernel = check_many if _serial(poses.shape[0]) else check_many_parallel
+        bad = kernel(poses, self._geo, self._segs, self._pairs, self._rsum, rows)
+        if bad >= 0:
+            raise ValueError(f'poses: contains NaN or inf (first at pose {bad})')
+        fallback = np.flatnonzero(rows[:, O_FALLBACK] != 0.0)
+        if fallback.size:
+            sub = rows[fallback]
+            self._reference_tensions(poses[fallback], sub)
+            rows[fallback] = sub
+        return rows
+
+    def check_batch(self, poses) -> dict:
+        """Every figure for poses (..., 7): a dict of arrays with leading shape `...`:
+        q, clearance_m, min_clearance_m, sigma_min, condition_number, force_closure_margin,
+        force_closure_rank, tensions_n, prismatic_force_n, wrench_feasible, stroke_within,
+        cable_length_within, reference_fallback, verdict_bits, and one bool array per
+        criterion (limit, collision, jacobian_singular, force_closure_singular,
+        wrench_infeasible) plus safe."""
+        poses = as_pose_batch(poses)
+        batch = poses.shape[:-1]
+        rows = self.check_rows(poses.reshape(-1, 7))
+        return self.rows_to_dict(rows, batch)
+
+    def rows_to_dict(self, rows: np.ndarray, batch=None) -> dict:
+        batch = (rows.shape[0],) if batch is None else tuple(batch)
+        out = {}
+        for name, (start, size) in ROW_FIELDS.items():
+            part = rows[:, start:start + size]
+            out[name] = part.reshape(batch + ((size,) if size > 1 else ()))
+        out['clearance_m'] = rows[:, O_CLEAR:].reshape(batch + (rows.shape[1] - O_CLEAR,))
+        for name in ('wrench_feasible', 'stroke_within', 'cable_length_within',
+                     'reference_fallback'):
+            out[name] = out[name] != 0.0
+        out['force_closure_rank'] = out['force_closure_rank'].astype(int)
+        bits = out['verdict_bits'].astype(np.int64)
+        out['verdict_bits'] = bits
+        for k, criterion in enumerate(CRITERIA):
+            out[criterion] = (bits >> k & 1).astype(bool)
+        out['safe'] = bits == 0
+        return out
+
+    def safe_batch(self, poses) -> np.ndarray:
+        """(...) bool: safe poses, the verdict only (stops at the first failed criterion)."""
+        poses = as_pose_batch(poses)
+        batch = poses.shape[:-1]
+        flat = np.ascontiguousarray(poses.reshape(-1, 7))
+        out = np.empty(flat.shape[0], dtype=np.int8)
+        kernel = safe_many if _serial(flat.shape[0]) else safe_many_parallel
+        kernel(flat, self._geo, self._segs, self._pairs, self._rsum, out)
+        if np.any(out < 0):
+            raise ValueError(f'poses: contains NaN or inf (first at pose '
+                             f'{int(np.flatnonzero(out < 0)[0])})')
+        undecided = np.flatnonzero(out == 2)
+        if undecided.size:
+            out[undecided] = self.check_rows(flat[undecided])[:, O_BITS] == 0
+        return (out == 1).reshape(batch)
+
+    def safe(self, pose) -> bool:
+        """The verdict of one pose (7,) only (stops at the first failed criterion)."""
+        pose = np.ascontiguousarray(pose, dtype=np.float64)
+        if pose.shape != (7,):
+            raise ValueError(f'pose: expected shape (7,), got {pose.shape}')
+        verdict = safe_one(pose, self._geo, self._segs, self._pairs, self._rsum)
+        if verdict < 0:
+            raise ValueError('pose: contains NaN or inf')
+        if verdict == 2:
+            return self.check(pose).safe
+        return verdict == 1
+
+    def _reference_tensions(self, poses: np.ndarray, rows: np.ndarray) -> None:
+        """rank(A) < 6: tensions, zeta_9 and feasibility from check_poses (NNLS fallback)."""
+        from .safety import check_poses
+        report = check_poses(self.manipulator, poses, self.thresholds,
+                             None if self.external_wrench is None else
+                             np.broadcast_to(self.external_wrench, (len(poses), 6)))
+        rows[:, O_TAU:O_TAU + 8] = report.tensions_n
+        rows[:, O_ZETA] = report.prismatic_force_n
+        rows[:, O_FEASIBLE] = report.wrench_feasible
+        bits = rows[:, O_BITS].astype(np.int64) & ~BIT_WRENCH
+        bits |= np.where(report.wrench_feasible, 0, BIT_WRENCH)
+        rows[:, O_BITS] = bits
+
+
+def warm_up(manipulator: Manipulator | None = None) -> float:
+    """Compile (or load from the cache) every kernel; returns the seconds it took."""
+    import time
+    from .manipulator import thesis_manipulator
+    start = time.perf_counter()
+    checker = FastChecker(manipulator or thesis_manipulator())
+    pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
+    checker.check(pose)
+    checker.check_rows(pose[None])
+    checker.safe_batch(pose[None])
+    checker.safe(pose)
+    return time.perf_counter() - start
