@@ -1,12 +1,14 @@
-# Parameters of the safety monitor (msg_docs/parameters.md). The thresholds are read-only
-# once the node runs; a request to change them is refused.
+# Parameters of the safety monitor (msg_docs/safety_monitor.md). Every parameter is read-only:
+# a run-time request to change one is refused; restart the monitor with a new file instead.
+# An unknown key (a typo) or a non-finite / out-of-range value stops start-up.
 safety_monitor:
   ros__parameters:
     manipulator_file: ""            # empty: the thesis manipulator (params/thesis_manipulator.yaml)
     frame_id: world                 # commands in another frame are rejected
-    clearance_min_m: 0.0            # collision iff a pair's clearance eps <= this [m]
-    sigma_min_threshold: 0.001      # Jacobian singular iff sigma_min(J) <= this (thesis: 1e-3)
-    force_closure_margin_min: 0.001 # force-closure singular iff margin <= this (thesis: 1e-3)
-    command_timeout_s: 0.5          # the command stream is reported stale after this [s]
-    diagnostics_period_s: 0.5       # /diagnostics at least this often [s]
-    marker_period_s: 0.1            # markers at most this often [s]
+    clearance_min_m: 0.0            # collision iff a pair's clearance eps <= this [m], in [0, 1]
+    sigma_min_threshold: 0.001      # Jacobian singular iff sigma_min(J) <= this (thesis: 1e-3), in [0, 100]
+    force_closure_margin_min: 0.001 # force-closure singular iff margin <= this (thesis: 1e-3), in [0, 1]
+    command_timeout_s: 0.5          # the command stream is reported stale after this [s], in [0.01, 60]
+    diagnostics_period_s: 0.5       # /diagnostics at least this often [s], in [0.05, 1]
+    marker_period_s: 0.1            # markers at most this often [s]; 0 disables them
+    marker_worst_pairs: 3           # closest-distance segments drawn for this many worst pairs, in [0, 84]

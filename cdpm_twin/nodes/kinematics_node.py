@@ -1,0 +1,225 @@
+"""The kinematics node: commands in, candidate setpoints and the pose to check out.
+
+Subscribes `pose_command` (sensor_msgs/JointState, 7-DOF) and `pose_command_6dof`
+(geometry_msgs/PoseStamped, 6-DOF; the stroke s23 is the last valid 7-DOF command's, else the
+parameter `default_stroke_m`). A valid command is published, with the command's stamp, as
+`pose_to_check` (the resolved 7-DOF pose, for the safety monitor) and as `candidate_setpoints`
+(winch_1..winch_8, prismatic: cable lengths / stroke in m, q dot in m/s, tensions / zeta_9 in
+N). Candidates are NOT safe setpoints: only the safety monitor's `approved_setpoints` are.
+
+A malformed command is dropped here, counted, and logged (throttled); the safety monitor
+subscribes to the same command topics, validates them with the same functions
+(`cdpm_twin.nodes.messages`) and publishes the 'rejected: ...' verdict. The node's own counts
+are on /diagnostics as 'cdpm_twin/kinematics_node: commands'.
+
+Topics, QoS and parameters: msg_docs/topics.md, msg_docs/kinematics_node.md.
+Run:
+    python -m cdpm_twin.nodes.kinematics_node --ros-args --params-file params/kinematics_node.yaml
+"""
+from __future__ import annotations
+
+import collections
+import sys
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from ..model.kinematics import actuator_rates
+from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
+from ..model.safety import check_poses
+from .messages import (MalformedCommand, PoseCommand, parse_pose_joint_state,
+                       parse_pose_stamped, pose_message, setpoint_message)
+
+NODE_NAME = 'kinematics_node'
+STATUS_NAME = 'cdpm_twin/kinematics_node: commands'
+# Commands and setpoints: reliable, deep enough for a 1 kHz client to burst 100 ms.
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                        reliability=ReliabilityPolicy.RELIABLE)
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE)
+
+
+class StartupError(Exception):
+    """A parameter that stops start-up; the message names the key."""
+
+
+class KinematicsNode(Node):
+    """Resolves commands to 7-DOF poses and computes candidate setpoints with the model."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare_parameters()
+        self._last_stroke_m: float | None = None   # s23 of the last valid 7-DOF command
+        self._forwarded = 0
+        self._dropped = collections.Counter()
+        self._last_drop_reason = ''
+        self._last_drop_time = -np.inf
+        self._candidate_failures = 0
+        self._last_level = None
+        self._pose_pub = self.create_publisher(JointState, 'pose_to_check', STREAM_QOS)
+        self._candidate_pub = self.create_publisher(JointState, 'candidate_setpoints',
+                                                    STREAM_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                      DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, 'pose_command', self._on_pose_command, STREAM_QOS)
+        self.create_subscription(PoseStamped, 'pose_command_6dof', self._on_pose_command_6dof,
+                                 STREAM_QOS)
+        self.create_timer(self._diagnostics_period_s, self._publish_diagnostics)
+        self.get_logger().info(
+            f"manipulator '{self._manipulator.name}' from {self._manipulator_file}; "
+            f"frame '{self._frame_id}'")
+
+    # -- parameters ----------------------------------------------------------------------------
+    def _declare(self, name, default, description, read_only=True, floating_range=None):
+        descriptor = ParameterDescriptor(description=description, read_only=read_only)
+        if floating_range is not None:
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(floating_range[0]), to_value=float(floating_range[1]), step=0.0)]
+        try:
+            return self.declare_parameter(name, default, descriptor).value
+        except ParameterException as error:
+            raise StartupError(f"parameter '{name}': {error}") from None
+
+    def _declare_parameters(self) -> None:
+        path = self._declare('manipulator_file', '',
+                             'Manipulator geometry YAML (empty: params/thesis_manipulator.yaml)')
+        self._manipulator_file = path or package_share_path('params', 'thesis_manipulator.yaml')
+        try:
+            self._manipulator = load_manipulator(self._manipulator_file)
+        except ManipulatorFileError as error:
+            raise StartupError(f"parameter 'manipulator_file': {error}") from None
+        self._frame_id = self._declare('frame_id', 'world',
+                                       'World frame CS1; commands in another frame are dropped')
+        if not self._frame_id:
+            raise StartupError("parameter 'frame_id': must not be empty")
+        manip = self._manipulator
+        self._declare('default_stroke_m', 0.5 * (manip.stroke_min_m + manip.stroke_max_m),
+                      'Stroke s23 [m] of a 6-DOF command before any 7-DOF command',
+                      read_only=False, floating_range=(manip.stroke_min_m, manip.stroke_max_m))
+        self._diagnostics_period_s = self._declare(
+            'diagnostics_period_s', 1.0, 'Period of the /diagnostics status [s]',
+            floating_range=(0.05, 10.0))
+        known = {'manipulator_file', 'frame_id', 'default_stroke_m', 'diagnostics_period_s',
+                 'use_sim_time'}
+        # rclpy ignores overrides it was not asked to declare: a typo would go unnoticed.
+        for key in sorted(set(getattr(self, '_parameter_overrides', {})) - known):
+            self.get_logger().warning(f"unknown parameter '{key}' ignored")
+
+    # -- commands ------------------------------------------------------------------------------
+    def _drop(self, topic: str, stamp, error: MalformedCommand) -> None:
+        self._dropped[topic] += 1
+        self._last_drop_reason = f'{topic}: {error.reason}'
+        self._last_drop_time = time.monotonic()
+        self.get_logger().warning(
+            f'dropped malformed {topic} (stamp {stamp.sec}.{stamp.nanosec:09d}): {error.reason}',
+            throttle_duration_sec=1.0)
+        self._publish_diagnostics(only_on_change=True)
+
+    def _on_pose_command(self, msg: JointState) -> None:
+        try:
+            command = parse_pose_joint_state(msg, self._frame_id)
+        except MalformedCommand as error:
+            self._drop('pose_command', msg.header.stamp, error)
+            return
+        self._last_stroke_m = float(command.pose[6])
+        self._forward(command)
+
+    def _on_pose_command_6dof(self, msg: PoseStamped) -> None:
+        stroke = self._last_stroke_m
+        if stroke is None:
+            stroke = self.get_parameter('default_stroke_m').value
+        try:
+            command = parse_pose_stamped(msg, self._frame_id, stroke)
+        except MalformedCommand as error:
+            self._drop('pose_command_6dof', msg.header.stamp, error)
+            return
+        self._forward(command)
+
+    def _forward(self, command: PoseCommand) -> None:
+        # The pose goes out first: the monitor's check is on the critical path, candidates not.
+        self._pose_pub.publish(pose_message(command))
+        self._forwarded += 1
+        try:
+            report = check_poses(self._manipulator, command.pose)
+            rates = (None if command.pose_rate is None else
+                     actuator_rates(self._manipulator, command.pose, command.pose_rate))
+            efforts = np.append(report.tensions_n, report.prismatic_force_n)
+            self._candidate_pub.publish(setpoint_message(
+                command.stamp_msg(), command.frame_id, report.actuator_positions, rates, efforts))
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as error:
+            # e.g. coordinates so large that the model overflows: no candidate, the monitor vetoes
+            self._candidate_failures += 1
+            self.get_logger().warning(f'no candidate setpoints: {error}',
+                                      throttle_duration_sec=1.0)
+
+    # -- diagnostics ---------------------------------------------------------------------------
+    def _publish_diagnostics(self, only_on_change: bool = False) -> None:
+        recent = time.monotonic() - self._last_drop_time <= self._diagnostics_period_s
+        level = DiagnosticStatus.WARN if recent else DiagnosticStatus.OK
+        if only_on_change and level == self._last_level:
+            return
+        self._last_level = level
+        values = {'forwarded': self._forwarded,
+                  'dropped': sum(self._dropped.values()),
+                  'dropped_pose_command': self._dropped['pose_command'],
+                  'dropped_pose_command_6dof': self._dropped['pose_command_6dof'],
+                  'candidate_failures': self._candidate_failures,
+                  'last_drop_reason': self._last_drop_reason,
+                  'default_stroke_m': self.get_parameter('default_stroke_m').value,
+                  'last_stroke_m': '' if self._last_stroke_m is None else self._last_stroke_m}
+        status = DiagnosticStatus(
+            level=level, name=STATUS_NAME, hardware_id=self._manipulator.name,
+            message='dropping malformed commands' if recent else 'forwarding commands',
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
+
+
+def spin_node(node_class, name: str, args=None) -> int:
+    """rclpy.init, build the node, spin it with the EventsExecutor; exit code 0, or 2 when
+    start-up fails (one line on stderr naming the key, no traceback)."""
+    try:
+        rclpy.init(args=args)
+    except Exception as error:  # noqa: BLE001 - e.g. an unreadable --params-file
+        print(f'[{name}] cannot start: {error}', file=sys.stderr)
+        return 2
+    try:
+        node = node_class()
+    except StartupError as error:
+        print(f'[{name}] start-up failed: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    from rclpy.experimental import EventsExecutor
+    executor = EventsExecutor()
+    executor.add_node(node)
+    # The EventsExecutor of rclpy 7.1.6 never runs a callback in spin() or in a wait without
+    # timeout (it busy-loops); waits with a timeout work, so spin in slices of 1 s.
+    never = rclpy.Future()
+    try:
+        while rclpy.ok():
+            executor.spin_until_future_complete(never, timeout_sec=1.0)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def main(args=None) -> int:
+    return spin_node(KinematicsNode, NODE_NAME, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""RViz markers of one checked pose: cables coloured by clearance, platform, column, and the
+closest-distance segments of the worst pairs. A pure function of a `SafetyReport`.
+
+Every point is in the world frame CS1 (the configured frame_id), in metres. Line widths are the
+capsule diameters (2 rho), so what RViz draws is the collision model itself.
+"""
+from __future__ import annotations
+
+import numpy as np
+from builtin_interfaces.msg import Duration, Time
+from geometry_msgs.msg import Point
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from ..model.collision import capsule_segments, collision_model
+from ..model.safety import SafetyReport
+
+# A clearance at or above this is drawn fully green; at or below zero fully red (m).
+GREEN_CLEARANCE_M = 0.5
+PLATFORM_COLOUR = (0.3, 0.5, 0.9, 1.0)
+COLUMN_COLOUR = (0.6, 0.6, 0.6, 1.0)
+
+
+def clearance_colour(clearance_m: float, green_at_m: float = GREEN_CLEARANCE_M) -> ColorRGBA:
+    """Red (eps <= 0) through yellow to green (eps >= green_at_m)."""
+    t = float(np.clip(clearance_m / green_at_m, 0.0, 1.0)) if np.isfinite(clearance_m) else 0.0
+    return ColorRGBA(r=float(min(1.0, 2.0 * (1.0 - t))), g=float(min(1.0, 2.0 * t)), b=0.0,
+                     a=1.0)
+
+
+def _line_list(ns: str, frame_id: str, stamp: Time, segments: np.ndarray, width_m: float,
+               colour=None, colours=None) -> Marker:
+    marker = Marker()
+    marker.header.frame_id = frame_id
+    marker.header.stamp = stamp
+    marker.ns = ns
+    marker.id = 0
+    marker.type = Marker.LINE_LIST
+    marker.action = Marker.ADD
+    marker.pose.orientation.w = 1.0
+    marker.scale.x = float(max(width_m, 0.005))
+    marker.lifetime = Duration()
+    marker.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+                     for p in segments.reshape(-1, 3)]
+    if colours is not None:
+        marker.colors = [c for c in colours for _ in (0, 1)]   # one colour per vertex
+        marker.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
+    else:
+        marker.color = ColorRGBA(r=colour[0], g=colour[1], b=colour[2], a=colour[3])
+    return marker
+
+
+def safety_markers(report: SafetyReport, frame_id: str, stamp: Time,
+                   worst_pairs: int = 3) -> MarkerArray:
+    """Markers of a single-pose report (batch shape ()).
+
+    ns 'cables': LINE_LIST, each cable coloured by the smallest clearance of the pairs it is in;
+    ns 'platform': the platform segments of both bodies; ns 'column': the prismatic column;
+    ns 'closest': LINE_LIST from closest point to closest point of the `worst_pairs` pairs
+    with the smallest clearance, coloured by that clearance; ns 'closest_labels': their names.
+    """
+    manip = report.manipulator
+    model = collision_model(manip)
+    m = manip.cable_count
+    segments = capsule_segments(manip, report.kinematics)          # (17, 2, 3)
+    eps = report.clearances.clearance_m
+    per_cable = np.full(m, np.inf)
+    for k in range(model.pair_count):
+        for capsule in (model.pair_first[k], model.pair_second[k]):
+            if capsule < m:
+                per_cable[capsule] = min(per_cable[capsule], eps[k])
+    out = MarkerArray()
+    out.markers.append(_line_list('cables', frame_id, stamp, segments[:m],
+                                  2 * manip.radius_cable_m,
+                                  colours=[clearance_colour(e) for e in per_cable]))
+    out.markers.append(_line_list('platform', frame_id, stamp, segments[m:-1],
+                                  2 * manip.radius_platform_m, colour=PLATFORM_COLOUR))
+    out.markers.append(_line_list('column', frame_id, stamp, segments[-1:],
+                                  2 * manip.radius_column_m, colour=COLUMN_COLOUR))
+    worst = np.argsort(eps, kind='stable')[:max(0, worst_pairs)]
+    closest = np.stack([report.clearances.closest_first_m[worst],
+                        report.clearances.closest_second_m[worst]], axis=-2)
+    out.markers.append(_line_list('closest', frame_id, stamp, closest, 0.02,
+                                  colours=[clearance_colour(eps[k]) for k in worst]))
+    for rank, k in enumerate(worst):
+        label = Marker()
+        label.header.frame_id = frame_id
+        label.header.stamp = stamp
+        label.ns = 'closest_labels'
+        label.id = rank
+        label.type = Marker.TEXT_VIEW_FACING
+        label.action = Marker.ADD
+        middle = 0.5 * (closest[rank, 0] + closest[rank, 1])
+        label.pose.position = Point(x=float(middle[0]), y=float(middle[1]),
+                                    z=float(middle[2]) + 0.3)
+        label.pose.orientation.w = 1.0
+        label.scale.z = 0.25
+        label.color = clearance_colour(eps[k])
+        label.text = f'{model.pair_names[k]}: {eps[k]:.3f} m'
+        out.markers.append(label)
+    return out

@@ -1,0 +1,251 @@
+"""Commands in, setpoints out: parsing and validation of the twin's ROS messages.
+
+Pure functions on message objects (no node, no I/O), shared by the kinematics node, the safety
+monitor and the tests, so that every process validates a command in exactly the same way.
+The topic contract is msg_docs/topics.md.
+
+Commands (validated by `parse_pose_joint_state` / `parse_pose_stamped`):
+- `sensor_msgs/JointState` with the names x y z phi_x phi_y phi_z s23 in any order; position
+  (m, rad, m) one per name; velocity empty or one per name (X dot: m/s, Euler-angle rates
+  rad/s, m/s); effort empty; header.frame_id equal to the configured world frame.
+- `geometry_msgs/PoseStamped`: position of O2 (m) and orientation of body 2 as a unit
+  quaternion (|q| within `QUATERNION_UNIT_TOLERANCE` of 1), in the configured frame; the
+  stroke s23 is supplied by the caller.
+A malformed command raises `MalformedCommand`, whose `reason` says what is wrong.
+
+Setpoints (`setpoint_message`): `sensor_msgs/JointState` with names winch_1 .. winch_m,
+prismatic; position = cable lengths / stroke (m), velocity = q dot (m/s) or empty, effort =
+cable tensions / prismatic joint force zeta_9 (N, NaN where no feasible tensions exist).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import JointState
+
+from ..model.pose import POSE_NAMES, POSE_SIZE, quaternion_to_euler_xyz
+
+# | |q| - 1 | above this and a PoseStamped command is rejected (not silently normalised: a
+# client that sends a non-unit quaternion has a bug the operator should hear about).
+QUATERNION_UNIT_TOLERANCE = 1e-6
+PRISMATIC_NAME = 'prismatic'
+NANOSECONDS_PER_SECOND = 1_000_000_000
+
+
+class MalformedCommand(ValueError):
+    """A command that cannot be interpreted; `reason` says what is wrong (one line)."""
+
+    def __init__(self, reason: str):
+        self.reason = reason
+        super().__init__(reason)
+
+
+@dataclasses.dataclass(frozen=True)
+class PoseCommand:
+    """A validated 7-DOF command.
+
+    pose: (7,) X = [x, y, z, phi_x, phi_y, phi_z, s23] in `POSE_NAMES` order (m, rad, m),
+        in the frame `frame_id`; finite.
+    pose_rate: (7,) X dot (m/s, Euler-angle rates rad/s, m/s), finite, or None if not given.
+    stamp: (sec, nanosec) of the command's header.
+    """
+
+    pose: np.ndarray
+    pose_rate: Optional[np.ndarray]
+    stamp: tuple[int, int]
+    frame_id: str
+
+    def stamp_msg(self) -> Time:
+        return Time(sec=self.stamp[0], nanosec=self.stamp[1])
+
+
+def stamp_text(stamp) -> str:
+    """'sec.nanosec' (nanosec zero-padded to 9 digits) of a Time message or (sec, nanosec)."""
+    sec, nanosec = (stamp.sec, stamp.nanosec) if hasattr(stamp, 'sec') else stamp
+    return f'{int(sec)}.{int(nanosec):09d}'
+
+
+def actuator_names(cable_count: int) -> tuple[str, ...]:
+    """winch_1 .. winch_m, prismatic: the joint names of every setpoint message."""
+    return tuple(f'winch_{i}' for i in range(1, cable_count + 1)) + (PRISMATIC_NAME,)
+
+
+def _check_header(header, frame_id: str) -> tuple[int, int]:
+    if not header.frame_id:
+        raise MalformedCommand(f"header.frame_id is empty (expected '{frame_id}')")
+    if header.frame_id != frame_id:
+        raise MalformedCommand(
+            f"header.frame_id '{header.frame_id}' is not the configured frame '{frame_id}'")
+    if header.stamp.nanosec >= NANOSECONDS_PER_SECOND:
+        raise MalformedCommand(
+            f'header.stamp.nanosec {header.stamp.nanosec} is not below 1e9')
+    return int(header.stamp.sec), int(header.stamp.nanosec)
+
+
+def _first_non_finite(values: np.ndarray, labels: Sequence[str], field: str) -> None:
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        k = int(bad[0])
+        raise MalformedCommand(
+            f"{field} of '{labels[k]}' is {float(values[k])!r} (must be finite)")
+
+
+def _quoted(names) -> str:
+    return ', '.join(f"'{n}'" for n in names)
+
+
+def parse_pose_joint_state(msg: JointState, frame_id: str) -> PoseCommand:
+    """Validate a 7-DOF JointState command and return it in `POSE_NAMES` order.
+
+    Checks, in this order (the first failure is the reason): header.frame_id == frame_id
+    (empty is rejected), stamp nanosec < 1e9, names (no unknown, no duplicate, none missing),
+    position one per name, velocity empty or one per name, effort empty, position and
+    velocity finite.
+    """
+    stamp = _check_header(msg.header, frame_id)
+    names = list(msg.name)
+    unknown = [n for n in names if n not in POSE_NAMES]
+    if unknown:
+        raise MalformedCommand(
+            f'unknown name(s) {_quoted(unknown)} (expected {", ".join(POSE_NAMES)})')
+    duplicate = sorted({n for n in names if names.count(n) > 1}, key=POSE_NAMES.index)
+    if duplicate:
+        raise MalformedCommand(f'duplicate name(s) {_quoted(duplicate)}')
+    missing = [n for n in POSE_NAMES if n not in names]
+    if missing:
+        raise MalformedCommand(f'missing name(s) {_quoted(missing)}')
+    position = np.asarray(msg.position, dtype=float)
+    velocity = np.asarray(msg.velocity, dtype=float)
+    if position.size != len(names):
+        raise MalformedCommand(
+            f'position has {position.size} entries for {len(names)} names')
+    if velocity.size not in (0, len(names)):
+        raise MalformedCommand(
+            f'velocity has {velocity.size} entries for {len(names)} names '
+            '(must be empty or one per name)')
+    if len(msg.effort):
+        raise MalformedCommand(f'effort must be empty, has {len(msg.effort)} entries')
+    _first_non_finite(position, names, 'position')
+    _first_non_finite(velocity, names, 'velocity')
+    order = [names.index(n) for n in POSE_NAMES]
+    return PoseCommand(pose=position[order], pose_rate=velocity[order] if velocity.size else None,
+                       stamp=stamp, frame_id=frame_id)
+
+
+def parse_pose_stamped(msg: PoseStamped, frame_id: str, stroke_m: float = 0.0) -> PoseCommand:
+    """Validate a 6-DOF PoseStamped command; the pose gets the stroke `stroke_m` (m).
+
+    The orientation becomes (phi_x, phi_y, phi_z) with R = Rx Ry Rz, phi_y in [-pi/2, pi/2].
+    Checks: header as for JointState, position and orientation finite, |q| within
+    `QUATERNION_UNIT_TOLERANCE` of 1.
+    """
+    stamp = _check_header(msg.header, frame_id)
+    p, q = msg.pose.position, msg.pose.orientation
+    position = np.array([p.x, p.y, p.z], dtype=float)
+    quaternion = np.array([q.x, q.y, q.z, q.w], dtype=float)
+    _first_non_finite(position, ('position.x', 'position.y', 'position.z'), 'pose')
+    _first_non_finite(quaternion, ('orientation.x', 'orientation.y', 'orientation.z',
+                                   'orientation.w'), 'pose')
+    norm = float(np.linalg.norm(quaternion))
+    if not abs(norm - 1.0) <= QUATERNION_UNIT_TOLERANCE:
+        raise MalformedCommand(
+            f'orientation is not a unit quaternion: |q| = {norm:.9g} '
+            f'(tolerance {QUATERNION_UNIT_TOLERANCE:g})')
+    if not math.isfinite(stroke_m):
+        raise MalformedCommand(f'stroke s23 {stroke_m!r} is not finite')
+    pose = np.concatenate([position, quaternion_to_euler_xyz(quaternion), [float(stroke_m)]])
+    return PoseCommand(pose=pose, pose_rate=None, stamp=stamp, frame_id=frame_id)
+
+
+def pose_message(command: PoseCommand) -> JointState:
+    """The resolved 7-DOF pose as a JointState (topic pose_to_check): names `POSE_NAMES`,
+    position X, velocity X dot or empty, effort empty; stamp and frame of the command."""
+    msg = JointState()
+    msg.header.stamp = command.stamp_msg()
+    msg.header.frame_id = command.frame_id
+    msg.name = list(POSE_NAMES)
+    msg.position = command.pose.tolist()
+    msg.velocity = [] if command.pose_rate is None else command.pose_rate.tolist()
+    return msg
+
+
+def setpoint_message(stamp: Time, frame_id: str, positions_m, rates_mps=None,
+                     efforts_n=None) -> JointState:
+    """Setpoints of the m + 1 actuators as a JointState.
+
+    positions_m: (m+1,) cable lengths then the stroke s23, m.
+    rates_mps: (m+1,) q dot, m/s, or None for an empty velocity (the command gave no X dot).
+    efforts_n: (m+1,) cable tensions then zeta_9, N (NaN where infeasible), or None (empty).
+    frame_id: the world frame the pose was commanded in (joint space has no frame of its own;
+    it is carried so a consumer can tell which twin configuration produced the setpoints).
+    """
+    positions = np.asarray(positions_m, dtype=float).reshape(-1)
+    msg = JointState()
+    msg.header.stamp = Time(sec=stamp.sec, nanosec=stamp.nanosec)
+    msg.header.frame_id = frame_id
+    msg.name = list(actuator_names(positions.size - 1))
+    msg.position = positions.tolist()
+    if rates_mps is not None:
+        rates = np.asarray(rates_mps, dtype=float).reshape(-1)
+        if rates.size != positions.size:
+            raise ValueError(f'rates_mps: expected {positions.size} values, got {rates.size}')
+        msg.velocity = rates.tolist()
+    if efforts_n is not None:
+        efforts = np.asarray(efforts_n, dtype=float).reshape(-1)
+        if efforts.size != positions.size:
+            raise ValueError(f'efforts_n: expected {positions.size} values, got {efforts.size}')
+        msg.effort = efforts.tolist()
+    return msg
+
+
+@dataclasses.dataclass(frozen=True)
+class Setpoints:
+    """A parsed setpoint message: arrays in actuator order (winch_1 .. winch_m, prismatic)."""
+
+    stamp: tuple[int, int]
+    positions_m: np.ndarray
+    rates_mps: Optional[np.ndarray]
+    efforts_n: Optional[np.ndarray]
+
+
+def parse_setpoints(msg: JointState, cable_count: int) -> Setpoints:
+    """Read a setpoint JointState (any name order); ValueError if names or lengths are off."""
+    expected = actuator_names(cable_count)
+    names = list(msg.name)
+    if sorted(names) != sorted(expected):
+        raise ValueError(f'setpoint names {names} are not {list(expected)}')
+    order = [names.index(n) for n in expected]
+
+    def column(values, field, optional):
+        array = np.asarray(values, dtype=float)
+        if optional and array.size == 0:
+            return None
+        if array.size != len(names):
+            raise ValueError(f'{field} has {array.size} entries for {len(names)} names')
+        return array[order]
+
+    return Setpoints(stamp=(int(msg.header.stamp.sec), int(msg.header.stamp.nanosec)),
+                     positions_m=column(msg.position, 'position', False),
+                     rates_mps=column(msg.velocity, 'velocity', True),
+                     efforts_n=column(msg.effort, 'effort', True))
+
+
+def pose_joint_state(pose, stamp=(0, 0), frame_id: str = 'world', pose_rate=None,
+                     names: Sequence[str] = POSE_NAMES) -> JointState:
+    """A pose_command message for pose (7,) in `POSE_NAMES` order, written with the names
+    `names` (any permutation). For clients and tests."""
+    pose = np.asarray(pose, dtype=float).reshape(POSE_SIZE)
+    order = [POSE_NAMES.index(n) for n in names]
+    msg = JointState()
+    msg.header.stamp = Time(sec=int(stamp[0]), nanosec=int(stamp[1]))
+    msg.header.frame_id = frame_id
+    msg.name = list(names)
+    msg.position = pose[order].tolist()
+    if pose_rate is not None:
+        msg.velocity = np.asarray(pose_rate, dtype=float).reshape(POSE_SIZE)[order].tolist()
+    return msg

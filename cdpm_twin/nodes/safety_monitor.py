@@ -1,0 +1,498 @@
+"""The safety monitor: the only publisher of `approved_setpoints`.
+
+For every `pose_to_check` (sensor_msgs/JointState, the 7-DOF pose the kinematics node resolved)
+it validates the message again (it trusts no input), runs the one safety check of the model
+(`cdpm_twin.model.safety.check_poses`: limits, self-collision, Jacobian and force-closure
+singularity, wrench feasibility) and then
+- on pass: publishes `approved_setpoints`, computed here from the checked pose (it never
+  forwards the kinematics node's candidates), and a verdict OK 'approved';
+- on failure: publishes nothing on `approved_setpoints` (the last approved setpoints stand) and
+  a verdict ERROR 'veto: <first reason>' with every reason's figures;
+- always: `clearances` (the 84 pair clearances), throttled `markers`, counters for /diagnostics.
+It also subscribes to the command topics `pose_command` and `pose_command_6dof` to validate them
+itself with the same functions as the kinematics node, which drops malformed commands: a
+malformed command gets a verdict ERROR 'rejected: <what is wrong>' here.
+
+/diagnostics (at least every diagnostics_period_s and on every change of a status' level or
+message): collision, singularity, limits (of the last checked command), command stream (rate,
+stale after command_timeout_s), check latency, verdict counts, and whether another node
+publishes on approved_setpoints.
+
+Thresholds and every other parameter are read-only: set at start-up from the parameter file,
+refused at run time. A bad parameter file stops start-up with one line naming the key and exit
+code 2. Topics, QoS and parameters: msg_docs/topics.md, msg_docs/safety_monitor.md.
+Run:
+    python -m cdpm_twin.nodes.safety_monitor --ros-args --params-file params/safety_monitor.yaml
+"""
+from __future__ import annotations
+
+import collections
+import math
+import sys
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
+
+from ..model.collision import collision_model
+from ..model.kinematics import actuator_rates
+from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
+from ..model.safety import SafetyReport, check_poses, thresholds_from_parameters
+from .markers import safety_markers
+from .messages import (MalformedCommand, parse_pose_joint_state, parse_pose_stamped,
+                       setpoint_message, stamp_text)
+
+NODE_NAME = 'safety_monitor'
+VERDICT_NAME = 'cdpm_twin/safety_monitor'
+STATUS_PREFIX = 'cdpm_twin/safety_monitor: '
+APPROVED_TOPIC = 'approved_setpoints'
+
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                        reliability=ReliabilityPolicy.RELIABLE)
+# Latched: a late joiner gets the last verdict; `sequence` in its values shows gaps.
+VERDICT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE)
+MARKER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE)
+
+THRESHOLDS = ('clearance_min_m', 'sigma_min_threshold', 'force_closure_margin_min')
+# name: (default, description, (min, max) or None). Every parameter is read-only.
+PARAMETERS = {
+    'manipulator_file': ('', 'Manipulator geometry YAML (empty: params/thesis_manipulator.yaml)',
+                         None),
+    'frame_id': ('world', 'World frame CS1; commands in another frame are rejected', None),
+    'clearance_min_m': (0.0, 'Collision iff a pair clearance eps <= this [m]', (0.0, 1.0)),
+    'sigma_min_threshold': (1e-3, 'Jacobian singular iff sigma_min(J) <= this', (0.0, 100.0)),
+    'force_closure_margin_min': (1e-3, 'Force-closure singular iff the margin <= this',
+                                 (0.0, 1.0)),
+    'command_timeout_s': (0.5, 'Command stream reported stale after this [s]', (0.01, 60.0)),
+    'diagnostics_period_s': (0.5, '/diagnostics published at least this often [s]',
+                             (0.05, 1.0)),
+    'marker_period_s': (0.1, 'Markers at most this often [s]; 0 disables them', (0.0, 60.0)),
+    'marker_worst_pairs': (3, 'Closest-distance segments drawn for this many worst pairs',
+                           (0, 84)),
+}
+RATE_WINDOW_S = 1.0
+
+
+class StartupError(Exception):
+    """A parameter that stops start-up; the message names the key."""
+
+
+def flatten_figures(prefix: str, figures: dict) -> dict[str, str]:
+    """Nested figure dicts as flat 'prefix.key[.subkey]' -> text (floats with full precision)."""
+    out = {}
+    for key, value in figures.items():
+        if isinstance(value, dict):
+            out.update(flatten_figures(f'{prefix}.{key}', value))
+        else:
+            out[f'{prefix}.{key}'] = repr(value) if isinstance(value, float) else str(value)
+    return out
+
+
+def key_values(values: dict) -> list[KeyValue]:
+    return [KeyValue(key=str(k), value=v if isinstance(v, str) else
+                     (repr(v) if isinstance(v, float) else str(v))) for k, v in values.items()]
+
+
+def check_figures(report: SafetyReport) -> dict:
+    """The key figures of a single-pose report, for verdicts and /diagnostics."""
+    eps = report.clearances.clearance_m
+    worst = int(np.argmin(eps))
+    return {'min_clearance_m': float(eps[worst]),
+            'min_clearance_pair': collision_model(report.manipulator).pair_names[worst],
+            'sigma_min': float(report.sigma_min),
+            'condition_number': float(report.condition_number),
+            'force_closure_margin': float(report.force_closure_margin)}
+
+
+def check_error_reason(error: Exception) -> dict:
+    return {'criterion': 'check_error', 'message': f'safety check failed: {error}',
+            'figures': {'error': type(error).__name__}}
+
+
+class SafetyMonitor(Node):
+    """Checks every pose_to_check and publishes approved_setpoints only for safe poses."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self._declare_parameters()
+        self.add_on_set_parameters_callback(self._refuse_parameter_change)
+        self._last_approved_pose: np.ndarray | None = None   # X (7,) of the last approval
+        self._sequence = 0                                     # verdicts published
+        self._last_verdict = ''                                # 'approved', 'veto', 'rejected'
+        self._counts = collections.Counter()
+        self._arrivals = collections.deque()                  # monotonic times of checks
+        self._last_check_time: float | None = None
+        self._last_check: dict | None = None                   # figures for /diagnostics
+        self._latency_sum_ms = 0.0
+        self._latency_max_ms = 0.0
+        self._latency_last_ms = float('nan')
+        self._last_marker_time = -math.inf
+        self._other_publishers: list[str] = []
+        self._last_signature = None
+        self._last_diagnostics_time = -math.inf
+
+        self._approved_pub = self.create_publisher(JointState, APPROVED_TOPIC, STREAM_QOS)
+        self._verdict_pub = self.create_publisher(DiagnosticStatus, 'verdict', VERDICT_QOS)
+        self._clearances_pub = self.create_publisher(JointState, 'clearances', STREAM_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                      DIAGNOSTICS_QOS)
+        self._marker_pub = self.create_publisher(MarkerArray, 'markers', MARKER_QOS)
+        self.create_subscription(JointState, 'pose_to_check', self._on_pose_to_check, STREAM_QOS)
+        self.create_subscription(JointState, 'pose_command', self._on_pose_command, STREAM_QOS)
+        self.create_subscription(PoseStamped, 'pose_command_6dof', self._on_pose_command_6dof,
+                                 STREAM_QOS)
+        # One timer for staleness, the publisher watch and the periodic /diagnostics.
+        tick = min(self._diagnostics_period_s, self._command_timeout_s / 4.0, 0.25)
+        self.create_timer(tick, self._on_timer)
+        self.get_logger().info(
+            f"manipulator '{self._manipulator.name}' from {self._manipulator_file}; frame "
+            f"'{self._frame_id}'; thresholds {self._thresholds}")
+
+    # -- parameters ----------------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        overrides = getattr(self, '_parameter_overrides', {})
+        # rclpy ignores overrides it is not asked to declare: a misspelt threshold would
+        # silently fall back to its default, so unknown keys stop start-up.
+        unknown = sorted(set(overrides) - set(PARAMETERS) - {'use_sim_time'})
+        if unknown:
+            raise StartupError(f"parameter '{unknown[0]}': unknown (a typo?); known: "
+                               + ', '.join(PARAMETERS))
+        values = {}
+        for name, (default, description, bounds) in PARAMETERS.items():
+            descriptor = ParameterDescriptor(description=description, read_only=True)
+            if isinstance(default, float):
+                given = overrides[name].value if name in overrides else default
+                if isinstance(given, float) and not math.isfinite(given):
+                    raise StartupError(f"parameter '{name}': must be finite, got {given}")
+                if isinstance(given, int) and not isinstance(given, bool):
+                    raise StartupError(f"parameter '{name}': expected a floating-point "
+                                       f'number, got the integer {given} (write {given}.0)')
+                descriptor.floating_point_range = [FloatingPointRange(
+                    from_value=bounds[0], to_value=bounds[1], step=0.0)]
+            elif isinstance(default, int):
+                descriptor.integer_range = [IntegerRange(from_value=bounds[0],
+                                                         to_value=bounds[1], step=1)]
+            try:
+                values[name] = self.declare_parameter(name, default, descriptor).value
+            except ParameterException as error:
+                raise StartupError(f"parameter '{name}': {error}") from None
+        self._manipulator_file = (values['manipulator_file']
+                                  or package_share_path('params', 'thesis_manipulator.yaml'))
+        try:
+            self._manipulator = load_manipulator(self._manipulator_file)
+        except ManipulatorFileError as error:
+            raise StartupError(f"parameter 'manipulator_file': {error}") from None
+        self._frame_id = values['frame_id']
+        if not self._frame_id:
+            raise StartupError("parameter 'frame_id': must not be empty")
+        try:
+            self._thresholds = thresholds_from_parameters(
+                {k: values[k] for k in THRESHOLDS}, NODE_NAME)
+        except ValueError as error:
+            raise StartupError(str(error)) from None
+        self._command_timeout_s = values['command_timeout_s']
+        self._diagnostics_period_s = values['diagnostics_period_s']
+        self._marker_period_s = values['marker_period_s']
+        self._marker_worst_pairs = values['marker_worst_pairs']
+        self._pair_names = list(collision_model(self._manipulator).pair_names)
+
+    def _refuse_parameter_change(self, parameters) -> SetParametersResult:
+        # Reached only if a read-only descriptor was bypassed: a second, explicit refusal.
+        names = ', '.join(p.name for p in parameters)
+        return SetParametersResult(
+            successful=False,
+            reason=f'safety monitor parameters ({names}) are fixed at start-up; restart the '
+                   'monitor with a new parameter file to change them')
+
+    # -- the check -----------------------------------------------------------------------------
+    def _check(self, pose: np.ndarray) -> SafetyReport:
+        """The safety check of one command: check_poses on the single pose X (7,).
+
+        The place for further criteria on the command (e.g. a motion check against
+        `self._last_approved_pose`)."""
+        return check_poses(self._manipulator, pose, self._thresholds)
+
+    def _on_pose_to_check(self, msg: JointState) -> None:
+        start = time.perf_counter()
+        try:
+            command = parse_pose_joint_state(msg, self._frame_id)
+        except MalformedCommand as error:
+            self._reject('pose_to_check', msg.header.stamp, error)
+            return
+        now = time.monotonic()
+        self._last_check_time = now
+        self._arrivals.append(now)
+        report, reasons, approved = None, [], None
+        try:
+            report = self._check(command.pose)
+            reasons = report.reasons()
+            safe = bool(report.safe)
+            if safe:
+                positions = report.actuator_positions
+                rates = (None if command.pose_rate is None else actuator_rates(
+                    self._manipulator, command.pose, command.pose_rate))
+                efforts = np.append(report.tensions_n, report.prismatic_force_n)
+                # fail safe: an approval rests on finite figures only (a NaN clearance
+                # compares as 'no collision')
+                finite = [positions, efforts, report.clearances.clearance_m, report.sigma_min,
+                          report.force_closure_margin] + ([] if rates is None else [rates])
+                if not all(np.all(np.isfinite(a)) for a in finite):
+                    raise ArithmeticError('non-finite figures for a pose found safe')
+                approved = setpoint_message(command.stamp_msg(), self._frame_id, positions,
+                                            rates, efforts)
+        except Exception as error:  # noqa: BLE001 - any failure of the check is a veto
+            reasons = [check_error_reason(error)]
+            approved = None
+        if approved is None and not reasons:   # unsafe without a stated reason: still a veto
+            reasons = [check_error_reason(ArithmeticError('pose unsafe, no reason given'))]
+        if approved is not None:
+            self._approved_pub.publish(approved)
+            self._last_approved_pose = command.pose
+        latency_ms = (time.perf_counter() - start) * 1e3
+        self._record_latency(latency_ms)
+        verdict = 'approved' if approved is not None else 'vetoed'
+        self._counts[verdict] += 1
+        for reason in reasons:
+            self._counts[f'vetoed_{reason["criterion"]}'] += 1
+        figures = check_figures(report) if report is not None else {}
+        values = {'stamp': stamp_text(command.stamp), 'topic': 'pose_to_check',
+                  'check_latency_ms': latency_ms, **figures,
+                  'criteria': ','.join(r['criterion'] for r in reasons)}
+        for k, reason in enumerate(reasons, start=1):
+            values[f'reason_{k}.criterion'] = reason['criterion']
+            values[f'reason_{k}.message'] = reason['message']
+            values.update(flatten_figures(f'reason_{k}', reason['figures']))
+        if approved is not None:
+            self._publish_verdict(DiagnosticStatus.OK, 'approved', values)
+        else:
+            self._publish_verdict(DiagnosticStatus.ERROR, f'veto: {reasons[0]["message"]}',
+                                  values)
+        if report is not None:
+            self._publish_clearances(command.stamp_msg(), report)
+            self._last_check = {'report': report, 'reasons': reasons, **figures,
+                                'stamp': stamp_text(command.stamp)}
+            self._maybe_publish_markers(command.stamp_msg(), report)
+        else:
+            self._last_check = {'report': None, 'reasons': reasons,
+                                'stamp': stamp_text(command.stamp)}
+        self._publish_diagnostics(only_on_change=True)
+
+    def _on_pose_command(self, msg: JointState) -> None:
+        self._counts['seen_pose_command'] += 1
+        try:
+            parse_pose_joint_state(msg, self._frame_id)
+        except MalformedCommand as error:
+            self._reject('pose_command', msg.header.stamp, error)
+
+    def _on_pose_command_6dof(self, msg: PoseStamped) -> None:
+        self._counts['seen_pose_command_6dof'] += 1
+        try:
+            parse_pose_stamped(msg, self._frame_id)   # the stroke does not matter here
+        except MalformedCommand as error:
+            self._reject('pose_command_6dof', msg.header.stamp, error)
+
+    def _reject(self, topic: str, stamp, error: MalformedCommand) -> None:
+        self._counts['rejected'] += 1
+        self._counts[f'rejected_{topic}'] += 1
+        self._publish_verdict(DiagnosticStatus.ERROR, f'rejected: {error.reason}',
+                              {'stamp': stamp_text(stamp), 'topic': topic,
+                               'reason': error.reason})
+        self.get_logger().warning(f'rejected {topic} ({stamp_text(stamp)}): {error.reason}',
+                                  throttle_duration_sec=1.0)
+        self._publish_diagnostics(only_on_change=True)
+
+    # -- outputs -------------------------------------------------------------------------------
+    def _publish_verdict(self, level, message: str, values: dict) -> None:
+        self._sequence += 1
+        self._last_verdict = message.split(':')[0]
+        values = {'sequence': self._sequence, **values}
+        self._verdict_pub.publish(DiagnosticStatus(
+            level=level, name=VERDICT_NAME, message=message,
+            hardware_id=self._manipulator.name, values=key_values(values)))
+
+    def _publish_clearances(self, stamp, report: SafetyReport) -> None:
+        msg = JointState()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self._frame_id
+        msg.name = self._pair_names
+        msg.position = report.clearances.clearance_m.tolist()
+        self._clearances_pub.publish(msg)
+
+    def _maybe_publish_markers(self, stamp, report: SafetyReport) -> None:
+        now = time.monotonic()
+        if self._marker_period_s <= 0 or now - self._last_marker_time < self._marker_period_s:
+            return
+        self._last_marker_time = now
+        self._marker_pub.publish(safety_markers(report, self._frame_id, stamp,
+                                                self._marker_worst_pairs))
+
+    def _record_latency(self, latency_ms: float) -> None:
+        self._latency_sum_ms += latency_ms
+        self._latency_max_ms = max(self._latency_max_ms, latency_ms)
+        self._latency_last_ms = latency_ms
+
+    # -- diagnostics ---------------------------------------------------------------------------
+    def _on_timer(self) -> None:
+        self._watch_publishers()
+        self._publish_diagnostics(only_on_change=True)
+
+    def _watch_publishers(self) -> None:
+        infos = self.get_publishers_info_by_topic(self._approved_pub.topic_name)
+        me = (self.get_name(), self.get_namespace())
+        others = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos
+                         if (i.node_name, i.node_namespace) != me})
+        if len(infos) >= 2 and not others:
+            others = [f'{len(infos)} publishers']  # e.g. a second publisher in this node
+        if others and others != self._other_publishers:
+            self.get_logger().error(
+                f'another publisher on {self._approved_pub.topic_name}: {", ".join(others)}: '
+                'only the safety monitor may publish approved setpoints')
+        self._other_publishers = others
+
+    def _statuses(self, now: float) -> list[DiagnosticStatus]:
+        hw = self._manipulator.name
+        ok, warn, error = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+        def status(name, level, message, values):
+            return DiagnosticStatus(level=level, name=STATUS_PREFIX + name, message=message,
+                                    hardware_id=hw, values=key_values(values))
+
+        out = []
+        last = self._last_check
+        report = last['report'] if last else None
+        if report is None:
+            text = 'no command checked yet' if last is None else 'last check failed'
+            level = ok if last is None else error
+            out += [status(n, level, text, {}) for n in ('collision', 'singularity', 'limits')]
+        else:
+            thr = self._thresholds
+            colliding = [self._pair_names[k] for k in np.flatnonzero(report.colliding_pairs)]
+            out.append(status(
+                'collision', error if colliding else ok,
+                'self-collision: ' + ', '.join(colliding) if colliding else 'no self-collision',
+                {'stamp': last['stamp'], 'min_clearance_m': last['min_clearance_m'],
+                 'min_clearance_pair': last['min_clearance_pair'],
+                 'clearance_min_m': thr.clearance_min_m, 'colliding_pairs': len(colliding)}))
+            singular = [text for flag, text in (
+                (bool(report.jacobian_singular), 'Jacobian singular'),
+                (bool(report.force_closure_singular), 'force-closure singular')) if flag]
+            out.append(status(
+                'singularity', error if singular else ok,
+                ' and '.join(singular) if singular else 'not singular',
+                {'stamp': last['stamp'], 'sigma_min': last['sigma_min'],
+                 'sigma_min_threshold': thr.sigma_min_threshold,
+                 'condition_number': last['condition_number'],
+                 'force_closure_margin': last['force_closure_margin'],
+                 'force_closure_margin_min': thr.force_closure_margin_min}))
+            limits = [r['figures']['limit'] for r in last['reasons']
+                      if r['criterion'] == 'limit']
+            if bool(report.wrench_infeasible):
+                limits.append('tensions')
+            lengths = report.kinematics.cable_lengths_m
+            out.append(status(
+                'limits', error if limits else ok,
+                'limit: ' + ', '.join(limits) if limits else 'within limits',
+                {'stamp': last['stamp'], 's23_m': float(report.kinematics.stroke_m),
+                 'cable_length_min_m': float(np.min(lengths)),
+                 'cable_length_max_m': float(np.max(lengths)),
+                 'wrench_feasible': bool(report.wrench_feasible),
+                 'tension_max_n': float(np.max(report.tensions_n))
+                 if bool(report.wrench_feasible) else float('nan')}))
+        while self._arrivals and now - self._arrivals[0] > RATE_WINDOW_S:
+            self._arrivals.popleft()
+        age = None if self._last_check_time is None else now - self._last_check_time
+        stale = age is None or age > self._command_timeout_s
+        out.append(status(
+            'command stream', warn if stale else ok,
+            'command stream stale' if stale else 'receiving commands',
+            {'rate_hz': len(self._arrivals) / RATE_WINDOW_S,
+             'last_command_age_s': '' if age is None else age,
+             'command_timeout_s': self._command_timeout_s,
+             'checked': self._counts['approved'] + self._counts['vetoed'],
+             'seen_pose_command': self._counts['seen_pose_command'],
+             'seen_pose_command_6dof': self._counts['seen_pose_command_6dof']}))
+        checks = self._counts['approved'] + self._counts['vetoed']
+        out.append(status(
+            'check latency', ok, 'check latency per command',
+            {'mean_ms': self._latency_sum_ms / checks if checks else float('nan'),
+             'max_ms': self._latency_max_ms if checks else float('nan'),
+             'last_ms': self._latency_last_ms, 'checks': checks}))
+        counts = {k: self._counts[k] for k in (
+            'approved', 'vetoed', 'rejected', 'rejected_pose_command',
+            'rejected_pose_command_6dof', 'rejected_pose_to_check')}
+        counts.update({k: v for k, v in sorted(self._counts.items())
+                       if k.startswith('vetoed_')})
+        out.append(status('verdicts', ok,
+                          f'last verdict: {self._last_verdict}' if self._last_verdict
+                          else 'no verdict yet',
+                          {**counts, 'sequence': self._sequence}))
+        out.append(status(
+            'approved_setpoints publishers', error if self._other_publishers else ok,
+            ('another publisher on approved_setpoints: ' + ', '.join(self._other_publishers))
+            if self._other_publishers else 'safety monitor is the only publisher',
+            {'others': ', '.join(self._other_publishers)}))
+        return out
+
+    def _publish_diagnostics(self, only_on_change: bool = False) -> None:
+        now = time.monotonic()
+        statuses = self._statuses(now)
+        signature = tuple((s.name, s.level, s.message) for s in statuses)
+        due = now - self._last_diagnostics_time >= self._diagnostics_period_s
+        if only_on_change and not due and signature == self._last_signature:
+            return
+        self._last_signature = signature
+        self._last_diagnostics_time = now
+        array = DiagnosticArray(status=statuses)
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
+
+
+def main(args=None) -> int:
+    """Start the monitor; exit code 0 on a normal shutdown, 2 when start-up fails (one line on
+    stderr naming the key, no traceback)."""
+    try:
+        rclpy.init(args=args)
+    except Exception as error:  # noqa: BLE001 - e.g. an unreadable --params-file
+        print(f'[{NODE_NAME}] cannot start: {error}', file=sys.stderr)
+        return 2
+    try:
+        node = SafetyMonitor()
+    except StartupError as error:
+        print(f'[{NODE_NAME}] start-up failed: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    from rclpy.experimental import EventsExecutor
+    executor = EventsExecutor()
+    executor.add_node(node)
+    # rclpy 7.1.6's EventsExecutor runs no callback in spin() (it busy-loops); waits with a
+    # timeout work, so spin in slices of 1 s.
+    never = rclpy.Future()
+    try:
+        while rclpy.ok():
+            executor.spin_until_future_complete(never, timeout_sec=1.0)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,7 @@
+# Parameters of the kinematics node (msg_docs/kinematics_node.md).
+kinematics_node:
+  ros__parameters:
+    manipulator_file: ""         # read-only; empty: the thesis manipulator (params/thesis_manipulator.yaml)
+    frame_id: world              # read-only; commands in another frame are dropped
+    default_stroke_m: 3.0        # s23 of a 6-DOF command before any 7-DOF command [m], in [stroke_min, stroke_max]
+    diagnostics_period_s: 1.0    # read-only; period of its /diagnostics status [s]

@@ -1,0 +1,411 @@
+"""Helpers of the live tests: real nodes in separate processes over DDS, no mocks.
+
+- `spawn_node`: kinematics_node / safety_monitor as `sys.executable -m cdpm_twin.nodes.<name>
+  --ros-args --params-file ...` (the environment, with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+  from conftest.py, is inherited; only ROS_DOMAIN_ID may be set per test module).
+- `Probe`: the test process's own rclpy node (own context and domain) that publishes commands
+  and records verdicts, clearances, /diagnostics and candidate setpoints.
+- the recorder: a third process (`python test/live_helpers.py record ...`) subscribed to
+  approved_setpoints. It checks every message it gets against the model (the pose commanded
+  with that stamp must be safe per check_poses, and the setpoints must equal the model's
+  inverse kinematics to 1e-12) and appends one JSON line per message to a file.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if REPO_ROOT not in sys.path:
+    sys.path.insert(0, REPO_ROOT)
+
+PARAMS_DIR = os.path.join(REPO_ROOT, 'params')
+IK_TOLERANCE_M = 1e-12
+
+
+def params_path(name: str) -> str:
+    return os.path.join(PARAMS_DIR, name)
+
+
+def node_env(domain_id: int | None = None) -> dict:
+    env = dict(os.environ)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    return env
+
+
+def spawn_node(module: str, params_file: str, log_path: str, domain_id: int | None = None,
+               extra_args=()) -> subprocess.Popen:
+    """Start cdpm_twin.nodes.<module> with a parameter file; output goes to log_path."""
+    log = open(log_path, 'w', encoding='utf-8')
+    command = [sys.executable, '-m', f'cdpm_twin.nodes.{module}', '--ros-args',
+               '--params-file', params_file, *extra_args]
+    proc = subprocess.Popen(command, cwd=REPO_ROOT, env=node_env(domain_id), stdout=log,
+                            stderr=subprocess.STDOUT)
+    proc.log_path = log_path
+    log.close()
+    return proc
+
+
+def spawn_recorder(out_path: str, expected_path: str, log_path: str,
+                   domain_id: int | None = None,
+                   params_file: str | None = None) -> subprocess.Popen:
+    log = open(log_path, 'w', encoding='utf-8')
+    command = [sys.executable, os.path.abspath(__file__), 'record', '--out', out_path,
+               '--expected', expected_path, '--params-file',
+               params_file or params_path('safety_monitor.yaml')]
+    proc = subprocess.Popen(command, cwd=REPO_ROOT, env=node_env(domain_id), stdout=log,
+                            stderr=subprocess.STDOUT)
+    proc.log_path = log_path
+    log.close()
+    return proc
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> int:
+    """SIGINT, then SIGKILL after `timeout`; the exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def read_log(proc) -> str:
+    with open(proc.log_path, encoding='utf-8', errors='replace') as stream:
+        return stream.read()
+
+
+def read_jsonl(path: str) -> list[dict]:
+    if not os.path.exists(path):
+        return []
+    with open(path, encoding='utf-8') as stream:
+        lines = stream.read().splitlines()
+    out = []
+    for line in lines:
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            pass   # a line being written
+    return out
+
+
+def wait_until(predicate, timeout: float, period: float = 0.01, what: str = 'condition'):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
+        time.sleep(period)
+
+
+class Probe:
+    """The test process's node: publishes commands, records what the twin publishes."""
+
+    def __init__(self, name: str = 'test_probe', domain_id: int | None = None):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+
+        from visualization_msgs.msg import MarkerArray
+
+        from cdpm_twin.nodes.safety_monitor import (DIAGNOSTICS_QOS, MARKER_QOS, STREAM_QOS,
+                                                    VERDICT_QOS)
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.lock = threading.Condition()
+        self.verdicts = []
+        self.clearances = []
+        self.diagnostics = []
+        self.candidates = []
+        self.pose_pub = self.node.create_publisher(JointState, 'pose_command', STREAM_QOS)
+        self.pose6_pub = self.node.create_publisher(PoseStamped, 'pose_command_6dof', STREAM_QOS)
+        self.check_pub = self.node.create_publisher(JointState, 'pose_to_check', STREAM_QOS)
+        self.node.create_subscription(DiagnosticStatus, 'verdict', self._store(self.verdicts),
+                                      VERDICT_QOS)
+        self.node.create_subscription(JointState, 'clearances', self._store(self.clearances),
+                                      STREAM_QOS)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                      self._store(self.diagnostics), DIAGNOSTICS_QOS)
+        self.node.create_subscription(JointState, 'candidate_setpoints',
+                                      self._store(self.candidates), STREAM_QOS)
+        self.markers = []
+        self.node.create_subscription(MarkerArray, 'markers', self._store(self.markers),
+                                      MARKER_QOS)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        from rclpy.executors import ExternalShutdownException
+        try:
+            self.executor.spin()
+        except (ExternalShutdownException, Exception):  # noqa: BLE001 - shutting down
+            pass
+
+    def _store(self, target):
+        def callback(msg):
+            with self.lock:
+                target.append((time.monotonic(), msg))
+                self.lock.notify_all()
+        return callback
+
+    def close(self):
+        import rclpy
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self.thread.join(timeout=2.0)
+
+    # -- waiting -------------------------------------------------------------------------------
+    def wait_for(self, predicate, timeout: float = 5.0, what: str = 'condition'):
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while True:
+                value = predicate()
+                if value:
+                    return value
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
+                self.lock.wait(min(left, 0.05))
+
+    def wait_discovery(self, timeout: float = 15.0):
+        """Until both nodes subscribe to the commands and publish what the probe records."""
+        def ready():
+            return (self.pose_pub.get_subscription_count() >= 2
+                    and self.pose6_pub.get_subscription_count() >= 2
+                    and self.check_pub.get_subscription_count() >= 1
+                    and self.node.count_publishers('verdict') >= 1
+                    and self.node.count_publishers('clearances') >= 1
+                    and self.node.count_publishers('candidate_setpoints') >= 1)
+        wait_until(ready, timeout, what='discovery of kinematics_node and safety_monitor')
+
+    def verdict_for(self, stamp: str):
+        for _, v in reversed(self.verdicts):
+            if verdict_values(v).get('stamp') == stamp:
+                return v
+        return None
+
+    def wait_verdict(self, stamp: str, timeout: float = 5.0):
+        return self.wait_for(lambda: self.verdict_for(stamp), timeout, f'verdict for {stamp}')
+
+    def latest_status(self, name: str, since: float = 0.0):
+        for t, array in reversed(self.diagnostics):
+            if t < since:
+                break
+            for status in array.status:
+                if status.name == name:
+                    return status
+        return None
+
+    def wait_status(self, name: str, predicate, timeout: float = 5.0, since: float = 0.0):
+        def found():
+            for t, array in reversed(self.diagnostics):
+                if t < since:
+                    return None
+                for status in array.status:
+                    if status.name == name and predicate(status):
+                        return status
+            return None
+        return self.wait_for(found, timeout, f'status {name!r}')
+
+
+def verdict_values(status) -> dict:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def status_values(status) -> dict:
+    return verdict_values(status)
+
+
+# -- the recorder process ------------------------------------------------------------------------
+def recorder_main(argv) -> int:
+    parser = argparse.ArgumentParser(description='record and check approved_setpoints')
+    parser.add_argument('command', choices=['record'])
+    parser.add_argument('--out', required=True)
+    parser.add_argument('--expected', required=True,
+                        help='JSON: stamp "sec.nanosec" -> {"pose": [7], "rate": [7] or null}')
+    parser.add_argument('--params-file', required=True, help="the monitor's parameter file")
+    options = parser.parse_args(argv)
+
+    import numpy as np
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+
+    from cdpm_twin.model.kinematics import actuator_rates, inverse_kinematics
+    from cdpm_twin.model.manipulator import thesis_manipulator
+    from cdpm_twin.model.safety import check_poses, load_thresholds
+    from cdpm_twin.nodes.messages import actuator_names, parse_setpoints, stamp_text
+    from cdpm_twin.nodes.safety_monitor import STREAM_QOS
+
+    with open(options.expected, encoding='utf-8') as stream:
+        expected = json.load(stream)
+    manip = thesis_manipulator()
+    thresholds = load_thresholds(options.params_file)
+    names = list(actuator_names(manip.cable_count))
+    out = open(options.out, 'a', encoding='utf-8')
+
+    def check(msg) -> list[str]:
+        problems = []
+        if list(msg.name) != names:
+            problems.append(f'names {list(msg.name)}')
+        sp = parse_setpoints(msg, manip.cable_count)
+        key = stamp_text(sp.stamp)
+        if key not in expected:
+            return problems + [f'no command was sent with stamp {key}']
+        pose = np.array(expected[key]['pose'])
+        report = check_poses(manip, pose, thresholds)
+        if not bool(report.safe):
+            problems.append('approved an unsafe pose: '
+                            + '; '.join(r['message'] for r in report.reasons()))
+        ik = inverse_kinematics(manip, pose).actuator_positions
+        error = float(np.max(np.abs(sp.positions_m - ik)))
+        if not error <= IK_TOLERANCE_M:
+            problems.append(f'positions differ from the IK by {error:g} m')
+        rate = expected[key].get('rate')
+        if rate is None:
+            if sp.rates_mps is not None:
+                problems.append('velocity given for a command without velocity')
+        elif sp.rates_mps is None:
+            problems.append('velocity missing')
+        else:
+            qdot = actuator_rates(manip, pose, np.array(rate))
+            error = float(np.max(np.abs(sp.rates_mps - qdot)))
+            if not error <= IK_TOLERANCE_M:
+                problems.append(f'velocities differ from the model by {error:g} m/s')
+        efforts = np.append(report.tensions_n, report.prismatic_force_n)
+        if sp.efforts_n is None or not np.allclose(sp.efforts_n, efforts, rtol=1e-9, atol=1e-9):
+            problems.append('efforts differ from the model tensions / zeta_9')
+        return problems
+
+    def on_message(msg):
+        try:
+            problems = check(msg)
+        except Exception as error:  # noqa: BLE001 - a malformed message is a finding
+            problems = [f'unreadable setpoints: {error}']
+        out.write(json.dumps({'stamp': stamp_text(msg.header.stamp), 'ok': not problems,
+                              'problems': problems, 'received': time.time(),
+                              'position': list(msg.position)}) + '\n')
+        out.flush()
+
+    rclpy.init()
+    node = rclpy.create_node('approved_setpoints_recorder')
+    sub = node.create_subscription(JointState, 'approved_setpoints', on_message, STREAM_QOS)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    ready_written = False
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+            if not ready_written and sub.get_publisher_count() >= 1:
+                ready_written = True
+                out.write(json.dumps({'ready': True}) + '\n')
+                out.flush()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        out.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(recorder_main(sys.argv[1:]))
+
+
+# -- a running twin: both nodes, the recorder and a probe ----------------------------------------
+WARMUP_STAMP = (0, 999)
+WARMUP_POSE = [5.0, 5.0, 4.0, 0.0, 0.0, 0.0, 3.0]
+
+
+class Twin:
+    """kinematics_node + safety_monitor + recorder subprocesses and a Probe, in one domain.
+
+    expected: stamp text -> {'pose': [7], 'rate': [7] or None} of every command the test will
+    send that may be approved (the recorder flags any other approved stamp).
+    """
+
+    def __init__(self, folder, expected: dict, domain_id: int | None = None,
+                 monitor_params: str | None = None, kinematics_params: str | None = None):
+        from cdpm_twin.nodes.messages import stamp_text
+        self.folder = str(folder)
+        self.domain_id = domain_id
+        expected = dict(expected)
+        expected[stamp_text(WARMUP_STAMP)] = {'pose': WARMUP_POSE, 'rate': None}
+        self.expected_path = os.path.join(self.folder, 'expected.json')
+        with open(self.expected_path, 'w', encoding='utf-8') as stream:
+            json.dump(expected, stream)
+        self.approved_path = os.path.join(self.folder, 'approved.jsonl')
+        self.monitor_params = monitor_params or params_path('safety_monitor.yaml')
+        self.kinematics = spawn_node(
+            'kinematics_node', kinematics_params or params_path('kinematics_node.yaml'),
+            os.path.join(self.folder, 'kinematics_node.log'), domain_id)
+        self.monitor = spawn_node('safety_monitor', self.monitor_params,
+                                  os.path.join(self.folder, 'safety_monitor.log'), domain_id)
+        self.recorder = spawn_recorder(self.approved_path, self.expected_path,
+                                       os.path.join(self.folder, 'recorder.log'), domain_id,
+                                       self.monitor_params)
+        self.probe = Probe(f'probe_{os.getpid()}', domain_id)
+
+    def start(self, timeout: float = 20.0):
+        """Wait for discovery, then for one command to go the whole way (command ->
+        kinematics -> monitor -> verdict, clearances and the recorder): the proof that every
+        endpoint is matched, whatever stale endpoints the graph still lists."""
+        from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
+        self.probe.wait_discovery(timeout)
+        wait_until(lambda: any(r.get('ready') for r in read_jsonl(self.approved_path)),
+                   timeout, what='the recorder to see the monitor')
+        key = stamp_text(WARMUP_STAMP)
+        deadline = time.monotonic() + timeout
+        while True:
+            self.assert_alive()
+            self.probe.pose_pub.publish(pose_joint_state(WARMUP_POSE, WARMUP_STAMP))
+            try:
+                self.probe.wait_verdict(key, 0.5)
+                wait_until(lambda: self.approved(key), 0.5, what='warm-up approval')
+                self.probe.wait_for(lambda: any(stamp_text(m.header.stamp) == key
+                                                for _, m in self.probe.clearances), 0.5)
+                break
+            except TimeoutError:
+                if time.monotonic() > deadline:
+                    raise
+        return self
+
+    def approved(self, key: str | None = None, code: int | None = None) -> list[dict]:
+        """The recorder's entries (all, of one stamp, or of one nanosec code)."""
+        rows = [r for r in read_jsonl(self.approved_path) if 'stamp' in r]
+        if key is not None:
+            rows = [r for r in rows if r['stamp'] == key]
+        if code is not None:
+            rows = [r for r in rows if int(r['stamp'].split('.')[1]) == code]
+        return rows
+
+    def assert_alive(self):
+        for name, proc in (('kinematics_node', self.kinematics), ('safety_monitor', self.monitor),
+                           ('recorder', self.recorder)):
+            if proc.poll() is not None:
+                raise AssertionError(f'{name} exited with {proc.returncode}:\n{read_log(proc)}')
+
+    def close(self):
+        self.probe.close()
+        for proc in (self.kinematics, self.monitor, self.recorder):
+            stop_process(proc)
