@@ -12,6 +12,8 @@ import sys
 import time
 
 import numpy as np
+
+from cdpm_twin.model.manipulator import package_share_path
 import pytest
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -97,8 +99,16 @@ BAD_COMMANDS = [
 
 
 def expected_commands():
+    from cdpm_twin.model.manipulator import thesis_manipulator
+    from cdpm_twin.model.redundancy import resolve_stroke
+    from cdpm_twin.model.safety import load_thresholds
     good_6dof = list(GOOD_6DOF_POSITION) + list(quaternion_to_euler_xyz(
-        np.array(GOOD_QUATERNION))) + [GOOD_POSE[6]]  # s23 of the last 7-DOF command
+        np.array(GOOD_QUATERNION)))
+    # the automatic stroke, within 0.05 m (params/kinematics_node.yaml) of the last command's
+    choice = resolve_stroke(thesis_manipulator(), good_6dof, load_thresholds(
+        package_share_path('params', 'safety_monitor.yaml')), previous_stroke=GOOD_POSE[6],
+        max_stroke_step_m=0.05)
+    good_6dof.append(choice.stroke)
     return {stamp_text(GOOD_STAMP): {'pose': GOOD_POSE, 'rate': [0.0] * 7},
             stamp_text(GOOD_6DOF_STAMP): {'pose': good_6dof, 'rate': None}}
 

@@ -1,8 +1,11 @@
 """The kinematics node: commands in, candidate setpoints and the pose to check out.
 
 Subscribes `pose_command` (sensor_msgs/JointState, 7-DOF) and `pose_command_6dof`
-(geometry_msgs/PoseStamped, 6-DOF; the stroke s23 is the last valid 7-DOF command's, else the
-parameter `default_stroke_m`). A valid command is published, with the command's stamp, as
+(geometry_msgs/PoseStamped, 6-DOF). A 6-DOF command's stroke s23 is resolved automatically
+(`stroke_resolution: automatic`, the default): the stroke within the range and within
+`max_stroke_step_m` of the previous command's that maximises the safety margin of
+`cdpm_twin.model.redundancy`; with `stroke_resolution: hold` it is the last valid command's
+stroke, else the parameter `default_stroke_m`. A valid command is published, with the command's stamp, as
 `pose_to_check` (the resolved 7-DOF pose, for the safety monitor) and as `candidate_setpoints`
 (winch_1..winch_8, prismatic: cable lengths / stroke in m, q dot in m/s, tensions / zeta_9 in
 N). Candidates are NOT safe setpoints: only the safety monitor's `approved_setpoints` are.
@@ -35,7 +38,8 @@ from sensor_msgs.msg import JointState
 
 from ..model.kinematics import actuator_rates
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
-from ..model.safety import check_poses
+from ..model.redundancy import resolve_stroke
+from ..model.safety import check_poses, load_thresholds
 from .messages import (MalformedCommand, PoseCommand, parse_pose_joint_state,
                        parse_pose_stamped, pose_message, setpoint_message)
 
@@ -108,8 +112,28 @@ class KinematicsNode(Node):
         self._diagnostics_period_s = self._declare(
             'diagnostics_period_s', 1.0, 'Period of the /diagnostics status [s]',
             floating_range=(0.05, 10.0))
+        self._stroke_resolution = self._declare(
+            'stroke_resolution', 'automatic',
+            "How a 6-DOF command gets its stroke: 'automatic' (safest s23, redundancy "
+            "resolution) or 'hold' (the last command's s23, else default_stroke_m)")
+        if self._stroke_resolution not in ('automatic', 'hold'):
+            raise StartupError("parameter 'stroke_resolution': must be 'automatic' or 'hold', "
+                               f'got {self._stroke_resolution!r}')
+        self._max_stroke_step_m = self._declare(
+            'max_stroke_step_m', 0.05,
+            'Largest change of the automatic stroke between consecutive commands [m]',
+            floating_range=(1e-6, max(manip.stroke_max_m - manip.stroke_min_m, 1e-6)))
+        safety_file = self._declare(
+            'safety_params_file', '',
+            'Safety thresholds the automatic stroke keeps its margin to '
+            '(empty: params/safety_monitor.yaml)')
+        try:
+            self._thresholds = load_thresholds(
+                safety_file or package_share_path('params', 'safety_monitor.yaml'))
+        except (OSError, ValueError) as error:
+            raise StartupError(f"parameter 'safety_params_file': {error}") from None
         known = {'manipulator_file', 'frame_id', 'default_stroke_m', 'diagnostics_period_s',
-                 'use_sim_time'}
+                 'stroke_resolution', 'max_stroke_step_m', 'safety_params_file', 'use_sim_time'}
         # rclpy ignores overrides it was not asked to declare: a typo would go unnoticed.
         for key in sorted(set(getattr(self, '_parameter_overrides', {})) - known):
             self.get_logger().warning(f"unknown parameter '{key}' ignored")
@@ -142,6 +166,14 @@ class KinematicsNode(Node):
         except MalformedCommand as error:
             self._drop('pose_command_6dof', msg.header.stamp, error)
             return
+        if self._stroke_resolution == 'automatic':
+            # the first 6-DOF command may choose anywhere in the range; later ones move s23 by
+            # at most max_stroke_step_m, so the stroke stays continuous
+            choice = resolve_stroke(self._manipulator, command.pose[:6], self._thresholds,
+                                    previous_stroke=self._last_stroke_m,
+                                    max_stroke_step_m=self._max_stroke_step_m)
+            command.pose[6] = choice.stroke
+            self._last_stroke_m = float(choice.stroke)
         self._forward(command)
 
     def _forward(self, command: PoseCommand) -> None:

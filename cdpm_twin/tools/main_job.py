@@ -1,0 +1,328 @@
+"""The main job: the thesis manipulator and its four trajectories through the live node suite.
+
+  python -m cdpm_twin.tools.main_job [--out out/main_job] [--trajectories a b c d]
+
+For each thesis trajectory (section 4.2 a-d) it starts a fresh kinematics node and safety
+monitor (separate processes, as a machine homed before each run), replays the trajectory's
+pose commands from the committed command bag bags/thesis_<t>/ with their recorded timing,
+and listens to the verdicts and approved setpoints like a winch driver would. One recorder
+records every twin topic of the whole job into <out>/bag. Then it prints, per trajectory:
+commands, approved, vetoed, rejected, the first veto with its step and reason; and writes
+<out>/report.json, <out>/report.md, the live plots <out>/live_<t>.png and the offline
+simulation of each trajectory under <out>/simulate/<t>/ (CSV, summary, plots) for comparison.
+Every rclpy process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (set here by default).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import threading
+import time
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+import numpy as np  # noqa: E402
+
+from ..model.manipulator import package_share_path  # noqa: E402
+from ..model.trajectory import THESIS_TRAJECTORY_NAMES  # noqa: E402
+
+STAMP_KEY = 'stamp'   # the verdict's KeyValue with the command stamp 'sec.nanosec'
+
+
+def stamp_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def command_steps(bag_path: str) -> dict[int, tuple[int, list[float]]]:
+    """Map command stamp (ns) -> (1-based step, pose) for the pose commands of a bag."""
+    from ..bag_io.reader import read_bag_messages
+    from ..model.pose import POSE_NAMES
+    steps = {}
+    for _topic, _type, _t, msg in read_bag_messages(bag_path, ['pose_command']):
+        order = {n: i for i, n in enumerate(msg.name)}
+        pose = [float(msg.position[order[n]]) for n in POSE_NAMES]
+        steps[stamp_ns(msg.header.stamp)] = (len(steps) + 1, pose)
+    return steps
+
+
+@dataclasses.dataclass
+class LiveRun:
+    """What a listener saw of one trajectory's replay."""
+
+    trajectory: str
+    commands: int = 0
+    approved_steps: list = dataclasses.field(default_factory=list)
+    vetoed: dict = dataclasses.field(default_factory=dict)      # step -> message
+    rejected: dict = dataclasses.field(default_factory=dict)    # step -> message
+    min_clearance: dict = dataclasses.field(default_factory=dict)  # step -> m
+
+    def summary(self) -> dict:
+        first = min(self.vetoed) if self.vetoed else None
+        return {'trajectory': self.trajectory, 'commands': self.commands,
+                'approved': len(self.approved_steps), 'vetoed': len(self.vetoed),
+                'rejected': len(self.rejected),
+                'first_veto_step': first,
+                'first_veto_reason': self.vetoed.get(first) if first else None,
+                'vetoed_steps': _ranges(sorted(self.vetoed))}
+
+
+def _ranges(steps: list[int]) -> list[list[int]]:
+    out = []
+    for s in steps:
+        if out and s == out[-1][1] + 1:
+            out[-1][1] = s
+        else:
+            out.append([s, s])
+    return out
+
+
+class Listener:
+    """An rclpy node that collects verdicts, approved setpoints and clearances by stamp."""
+
+    def __init__(self, context):
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+        import rclpy
+        self.node = rclpy.create_node('main_job_listener', context=context)
+        qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+        self.lock = threading.Lock()
+        self.verdicts, self.approved, self.clearances = {}, {}, {}
+        self.node.create_subscription(DiagnosticStatus, 'verdict', self._on_verdict, qos)
+        self.node.create_subscription(JointState, 'approved_setpoints', self._on_approved, qos)
+        self.node.create_subscription(JointState, 'clearances', self._on_clearances, qos)
+
+    def _stamp_of(self, status) -> int | None:
+        for kv in status.values:
+            if kv.key == STAMP_KEY:
+                sec, _, nsec = kv.value.partition('.')
+                try:
+                    return int(sec) * 1_000_000_000 + int(nsec or 0)
+                except ValueError:
+                    return None
+        return None
+
+    def _on_verdict(self, msg):
+        stamp = self._stamp_of(msg)
+        with self.lock:
+            self.verdicts[stamp] = (int.from_bytes(msg.level, 'little')
+                                    if isinstance(msg.level, bytes) else int(msg.level),
+                                    msg.message)
+
+    def _on_approved(self, msg):
+        with self.lock:
+            self.approved[stamp_ns(msg.header.stamp)] = list(msg.position)
+
+    def _on_clearances(self, msg):
+        with self.lock:
+            self.clearances[stamp_ns(msg.header.stamp)] = min(msg.position) if msg.position else None
+
+    def reset(self):
+        with self.lock:
+            self.verdicts, self.approved, self.clearances = {}, {}, {}
+
+
+def wait_for_graph(node, subscriptions: dict[str, int], timeout_s: float = 30.0) -> None:
+    """Wait until each topic has at least the given number of subscriptions."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all(node.count_subscribers(t) >= n for t, n in subscriptions.items()):
+            return
+        time.sleep(0.05)
+    raise RuntimeError(f'the suite did not come up within {timeout_s} s: '
+                       + ', '.join(f'{t}: {node.count_subscribers(t)}' for t in subscriptions))
+
+
+def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_dir: str,
+                   rate_factor: float) -> LiveRun:
+    """Replay one trajectory's command bag through a fresh kinematics node + safety monitor."""
+    import rclpy
+    from ..bag_io.replay import replay_bag
+    from ..nodes.bringup import start_node, stop_nodes
+    params = package_share_path('params')
+    logs = os.path.join(out_dir, 'logs')
+    os.makedirs(logs, exist_ok=True)
+    monitor = start_node('safety_monitor', os.path.join(params, 'safety_monitor.yaml'),
+                         log_path=os.path.join(logs, f'safety_monitor_{name}.log'))
+    kinematics = start_node('kinematics_node', os.path.join(params, 'kinematics_node.yaml'),
+                            log_path=os.path.join(logs, f'kinematics_node_{name}.log'))
+    publisher_node = rclpy.create_node(f'main_job_replay_{name}', context=context)
+    try:
+        # kinematics subscribes pose_command, the monitor pose_to_check, and our listener
+        # the monitor's outputs: all matched before the first command
+        wait_for_graph(publisher_node, {'pose_command': 1, 'pose_to_check': 1})
+        deadline = time.monotonic() + 30
+        while listener.node.count_publishers('verdict') < 1 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)   # let the latched start-up verdict (if any) arrive before counting
+        listener.reset()
+        steps = command_steps(bag_path)
+        # kinematics node, monitor (it validates commands too) and recorder
+        replay_bag(publisher_node, bag_path, ['pose_command'], rate_factor=rate_factor,
+                   wait_for_subscribers=3, wait_timeout_s=20.0)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            with listener.lock:
+                seen = sum(1 for s in listener.verdicts if s in steps)
+            if seen >= len(steps):
+                break
+            time.sleep(0.05)
+        time.sleep(0.3)
+        run = LiveRun(name, commands=len(steps))
+        with listener.lock:
+            for stamp, (step, _pose) in steps.items():
+                if stamp in listener.approved:
+                    run.approved_steps.append(step)
+                verdict = listener.verdicts.get(stamp)
+                if verdict is not None and verdict[0] != 0:
+                    target = run.rejected if verdict[1].startswith('rejected') else run.vetoed
+                    target[step] = verdict[1]
+                if listener.clearances.get(stamp) is not None:
+                    run.min_clearance[step] = listener.clearances[stamp]
+        run.approved_steps.sort()
+        return run
+    finally:
+        publisher_node.destroy_node()
+        stop_nodes([kinematics, monitor])
+
+
+def plot_live_run(run: LiveRun, path: str) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 4))
+    steps = sorted(run.min_clearance)
+    ax.plot(steps, [run.min_clearance[s] for s in steps], color='tab:blue',
+            label='smallest clearance (live, clearances topic)')
+    vetoed = sorted(run.vetoed)
+    if vetoed:
+        ax.scatter(vetoed, [run.min_clearance.get(s, 0.0) for s in vetoed], color='tab:red',
+                   s=10, zorder=3, label='vetoed command')
+    ax.axhline(0.0, color='k', lw=0.8, ls='--')
+    ax.set_xlabel('step')
+    ax.set_ylabel('min clearance [m]')
+    ax.set_title(f'thesis {run.trajectory}: {len(run.approved_steps)} approved, '
+                 f'{len(run.vetoed)} vetoed of {run.commands}')
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def bag_counts(bag_dir: str) -> dict:
+    """Messages per topic as read by rosbags (AnyReader) and by mcap-ros2-support."""
+    from pathlib import Path
+
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    counts = {'rosbags': {}, 'mcap': {}}
+    with AnyReader([Path(bag_dir)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        for connection, _t, _raw in reader.messages():
+            counts['rosbags'][connection.topic] = counts['rosbags'].get(connection.topic, 0) + 1
+    for name in sorted(os.listdir(bag_dir)):
+        if name.endswith('.mcap'):
+            with open(os.path.join(bag_dir, name), 'rb') as stream:
+                for _schema, channel, _message in make_reader(stream).iter_messages():
+                    counts['mcap'][channel.topic] = counts['mcap'].get(channel.topic, 0) + 1
+    return counts
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog='main_job', description=__doc__.split('\n\n')[0])
+    parser.add_argument('--out', default=os.path.join('out', 'main_job'))
+    parser.add_argument('--trajectories', nargs='+', default=list(THESIS_TRAJECTORY_NAMES),
+                        choices=THESIS_TRAJECTORY_NAMES)
+    parser.add_argument('--bags-dir', default=package_share_path('bags'),
+                        help='folder with the command bags thesis_<t>/')
+    parser.add_argument('--rate', type=float, default=1.0, help='replay rate factor')
+    args = parser.parse_args(argv)
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ..nodes.bringup import start_node, stop_nodes
+    from ..tools.simulate import simulate, write_outputs
+    from ..model.manipulator import thesis_manipulator
+    from ..model.safety import load_thresholds
+    from ..model.trajectory import thesis_trajectory
+
+    if os.path.exists(args.out):
+        shutil.rmtree(args.out)
+    os.makedirs(args.out)
+    bag_dir = os.path.join(args.out, 'bag')
+    recorder = start_node('recorder', package_share_path('params', 'recorder.yaml'),
+                          {'output_dir': bag_dir},
+                          log_path=os.path.join(args.out, 'recorder.log'))
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    listener = Listener(context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(listener.node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    runs = []
+    try:
+        for name in args.trajectories:
+            bag = os.path.join(args.bags_dir, f'thesis_{name}')
+            runs.append(run_trajectory(name, bag, context, listener, args.out, args.rate))
+            print(_line(runs[-1].summary()), flush=True)
+    finally:
+        executor.shutdown()
+        listener.node.destroy_node()
+        rclpy.shutdown(context=context)
+        stop_nodes([recorder])
+
+    manipulator = thesis_manipulator()
+    thresholds = load_thresholds(package_share_path('params', 'safety_monitor.yaml'))
+    report = {'trajectories': [], 'bag': bag_dir, 'bag_messages': bag_counts(bag_dir)}
+    for run in runs:
+        traj = thesis_trajectory(run.trajectory)
+        sim = simulate(manipulator, traj.poses(), traj.name, thresholds)
+        offline = write_outputs(sim, os.path.join(args.out, 'simulate', run.trajectory))
+        plot = os.path.join(args.out, f'live_{run.trajectory}.png')
+        plot_live_run(run, plot)
+        report['trajectories'].append(dict(run.summary(), offline_unsafe_steps=offline['unsafe_steps'],
+                                           offline_first_collision_step=offline['first_collision_step'],
+                                           live_plot=plot))
+    with open(os.path.join(args.out, 'report.json'), 'w', encoding='utf-8') as stream:
+        json.dump(report, stream, indent=2)
+    with open(os.path.join(args.out, 'report.md'), 'w', encoding='utf-8') as stream:
+        stream.write(report_markdown(report))
+    print(f'bag: {bag_dir} ({sum(report["bag_messages"]["rosbags"].values())} messages, '
+          f'read back by rosbags and mcap: '
+          f'{"equal" if report["bag_messages"]["rosbags"] == report["bag_messages"]["mcap"] else "DIFFERENT"})')
+    print(f'report: {os.path.join(args.out, "report.md")}; plots: {args.out}/live_*.png, '
+          f'{args.out}/simulate/*/')
+    return 0
+
+
+def _line(s: dict) -> str:
+    first = (f"first veto at step {s['first_veto_step']}: {s['first_veto_reason']}"
+             if s['first_veto_step'] else 'no veto')
+    return (f"thesis {s['trajectory']}: {s['commands']} commands, {s['approved']} approved, "
+            f"{s['vetoed']} vetoed, {s['rejected']} rejected; {first}")
+
+
+def report_markdown(report: dict) -> str:
+    lines = ['# Main job: thesis trajectories through the live twin', '',
+             '| trajectory | commands | approved | vetoed | rejected | first veto | reason | '
+             'vetoed steps | offline unsafe steps |', '|---|---|---|---|---|---|---|---|---|']
+    for t in report['trajectories']:
+        lines.append(f"| {t['trajectory']} | {t['commands']} | {t['approved']} | {t['vetoed']} | "
+                     f"{t['rejected']} | {t['first_veto_step'] or '-'} | "
+                     f"{(t['first_veto_reason'] or '-').replace('|', '/')} | "
+                     f"{t['vetoed_steps']} | {t['offline_unsafe_steps']} |")
+    lines += ['', f"Bag: `{report['bag']}`; messages per topic (rosbags / mcap):", '']
+    for topic, n in sorted(report['bag_messages']['rosbags'].items()):
+        lines.append(f"- `{topic}`: {n} / {report['bag_messages']['mcap'].get(topic)}")
+    return '\n'.join(lines) + '\n'
+
+
+if __name__ == '__main__':
+    sys.exit(main())
