@@ -1,0 +1,909 @@
+"""`cdpm-twin bench [--quick] [--json FILE] [--repeat N] [--rows 1,2,...]`: the benchmarks.
+
+Every figure is measured in the same run as its baseline (interleaved repetitions, medians),
+and the JSON records the machine (CPU model, cores, load, versions, OPENBLAS_CORETYPE).
+Timing on a shared 2-core machine is noisy: compare figures of one run with each other, not
+across runs. Rows:
+
+1. full safety check of one pose, time per call (median): `fast_check.FastChecker.check`
+   against the straightforward way (check_poses' pipeline with scipy HiGHS force closure,
+   statics.force_closure_lp) and check_poses itself. Goal <= 20 us.
+2. batched full check on ONE core (numba threads = 1), poses/s: `FastChecker.check_rows`
+   and the verdict-only `safe_batch`, against the same fast single-pose check in a Python
+   loop and the numpy batched check_poses. Goal >= 1,000,000 poses/s.
+3. motion check of one 1 kHz step (no tunnelling): `motion.MotionChecker.check` along a
+   1 kHz command stream, against the end-pose-only check. Goal <= 100 us and <= 5x.
+4. end to end over DDS, 1 kHz, reliable QoS: command published -> approved setpoint received
+   by a separate subscriber process; p50 / p99 / max latency and lost messages, for the twin
+   (kinematics_node -> safety_monitor) and a bare relay chain with the same hops
+   (cdpm_twin.tools.bench_relay); plus one hop with SingleThreadedExecutor vs
+   EventsExecutor. Goals p99 <= 2 ms, 0 lost, twin p99 <= 1.25x bare.
+5. recorder, every twin topic at 1 kHz: messages/s written and lost. Goal 0 lost.
+6. workspace sweep with every criterion: poses/s (workspace.sweep_workspace, numpy) and the
+   fast batch check on the same poses.
+
+--quick (CI smoke test): short runs, about 40-60 s with a warm numba cache; the first run on a
+machine also compiles fast_check (~20 s; `compile_s` in the JSON) and motion.py's kernels.
+A row that cannot run says why ('not_available'). ROS processes get
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random ROS_DOMAIN_ID in 101..130 per scenario.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib
+import json
+import os
+import platform
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+SAFE_POSE = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 3.0])
+ROWS = ('1', '2', '3', '4', '5', '6')
+TITLES = {
+    '1': 'full safety check of one pose (time per call)',
+    '2': 'batched full check, one core (poses/s)',
+    '3': 'motion check of one 1 kHz step (no tunnelling)',
+    '4': 'end to end DDS at 1 kHz: command -> approved setpoint (latency, lost)',
+    '5': 'recorder, every twin topic at 1 kHz (messages/s written, lost)',
+    '6': 'workspace sweep with every criterion (poses/s)',
+}
+GOALS = {
+    '1': '<= 20 us',
+    '2': '>= 1,000,000 poses/s',
+    '3': '<= 100 us and <= 5x end-pose check',
+    '4': 'p99 <= 2 ms, 0 lost, twin p99 <= 1.25x bare',
+    '5': '0 lost',
+    '6': 'report',
+}
+PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+# ---------------------------------------------------------------------------------------------
+# Machine and settings
+
+def _cpu_model() -> str:
+    try:
+        with open('/proc/cpuinfo', encoding='utf-8') as stream:
+            for line in stream:
+                if line.startswith('model name'):
+                    return line.split(':', 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or 'unknown'
+
+
+def _version(*distributions) -> str:
+    from importlib import metadata
+    for name in distributions:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    return 'unknown'
+
+
+def machine_info() -> dict:
+    import numba
+    import scipy
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:
+        affinity = os.cpu_count()
+    return {
+        'cpu_model': _cpu_model(),
+        'logical_cpus': os.cpu_count(),
+        'cpus_available': affinity,
+        'load_average_at_start': list(os.getloadavg()),
+        'platform': platform.platform(),
+        'python': platform.python_version(),
+        'numpy': np.__version__,
+        'scipy': scipy.__version__,
+        'numba': numba.__version__,
+        'numba_threads_default': numba.config.NUMBA_NUM_THREADS,
+        'rclpy': _version('ros-jazzy-rclpy', 'rclpy'),
+        'rmw_implementation': os.environ.get('RMW_IMPLEMENTATION', '(default)'),
+        'openblas_coretype_set': 'OPENBLAS_CORETYPE' in os.environ,
+        'openblas_coretype': os.environ.get('OPENBLAS_CORETYPE'),
+        'openblas_l2_size': os.environ.get('OPENBLAS_L2_SIZE'),
+    }
+
+
+class Settings:
+    def __init__(self, quick: bool, repeat: int | None):
+        self.quick = quick
+        self.repeat = repeat or (3 if quick else 7)
+        self.single_calls = 300 if quick else 2000          # fast single-pose calls / rep
+        self.baseline_calls = 20 if quick else 200          # slow single-pose calls / rep
+        self.batch_poses = 20_000 if quick else 200_000
+        self.loop_poses = 2_000 if quick else 20_000
+        self.numpy_batch_poses = 2_048 if quick else 8_192
+        self.motion_steps = 300 if quick else 3_000
+        self.hop_seconds = 1.0 if quick else 20.0
+        self.chain_seconds = 5.0 if quick else 60.0
+        self.recorder_seconds = 2.0 if quick else 60.0
+        self.workspace_resolution_m = 1.0 if quick else 0.5
+
+
+# ---------------------------------------------------------------------------------------------
+# Timing helpers
+
+def _per_call_us(function, args_list, calls: int) -> np.ndarray:
+    """Per-call wall times (us) of `calls` calls, cycling through args_list."""
+    out = np.empty(calls)
+    n = len(args_list)
+    clock = time.perf_counter
+    for k in range(calls):
+        args = args_list[k % n]
+        start = clock()
+        function(args)
+        out[k] = clock() - start
+    return out * 1e6
+
+
+def _interleaved(measures: dict, repeat: int) -> dict:
+    """Run each measure (name -> callable returning a number) `repeat` times, interleaved
+    (A B C A B C ...), so that load changes hit all alike; name -> list of results."""
+    results = {name: [] for name in measures}
+    for _ in range(repeat):
+        for name, measure in measures.items():
+            results[name].append(float(measure()))
+    return results
+
+
+def _median(values) -> float:
+    return float(np.median(values))
+
+
+def random_poses(count: int, seed: int = 20260509) -> np.ndarray:
+    """The test set of test_fast_check: positions [3, 7]^2 x [1, 6] m, angles +-0.6 rad,
+    s23 in [2, 4] m."""
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(3, 7, (count, 2)), rng.uniform(1, 6, count),
+                            rng.uniform(-0.6, 0.6, (count, 3)), rng.uniform(2, 4, count)])
+
+
+@contextlib.contextmanager
+def numba_threads(count: int):
+    import numba
+    previous = numba.get_num_threads()
+    numba.set_num_threads(min(count, numba.config.NUMBA_NUM_THREADS))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(previous)
+
+
+# ---------------------------------------------------------------------------------------------
+# Rows 1, 2, 6: the model
+
+def straightforward_check(manipulator, pose, thresholds):
+    """Row 1's baseline: check_poses' pipeline on one pose, the per-pose numpy way, with the
+    force closure decided by scipy's HiGHS LP (statics.force_closure_lp)."""
+    from ..model.collision import clearances
+    from ..model.kinematics import (inverse_kinematics, jacobian_conditioning,
+                                    jacobian_twist, structure_matrix)
+    from ..model.loads import gravity_wrenches, prismatic_joint_force
+    from ..model.statics import distribute_tensions, force_closure_lp
+    kin = inverse_kinematics(manipulator, pose)
+    clear = clearances(manipulator, kin)
+    cond = jacobian_conditioning(jacobian_twist(manipulator, kin))
+    a = structure_matrix(manipulator, kin)
+    closed = force_closure_lp(a)
+    w2, w3 = gravity_wrenches(manipulator, kin)
+    tensions = distribute_tensions(a, w2 + w3, manipulator.tension_min_n,
+                                   manipulator.tension_max_n)
+    zeta = prismatic_joint_force(manipulator, kin, tensions.tensions, w3[..., :3])
+    stroke = pose[6]
+    lengths = kin.cable_lengths_m
+    limit = not (manipulator.stroke_min_m <= stroke <= manipulator.stroke_max_m) or not bool(
+        np.all((lengths >= manipulator.cable_length_min_m)
+               & (lengths <= manipulator.cable_length_max_m)))
+    safe = (not limit and bool(np.all(clear.clearance_m > thresholds.clearance_min_m))
+            and bool(cond.sigma_min > thresholds.sigma_min_threshold) and bool(closed)
+            and bool(tensions.feasible))
+    return safe, zeta
+
+
+def row1(ctx) -> dict:
+    from ..model.fast_check import check_one
+    from ..model.safety import check_poses
+    manip, thr, checker, s = ctx['manipulator'], ctx['thresholds'], ctx['checker'], ctx['s']
+    poses = list(random_poses(64, seed=11)) + [SAFE_POSE]
+    row = np.empty(checker.width)
+    geo, segs, pairs, rsum = checker._geo, checker._segs, checker._pairs, checker._rsum
+    samples = {'fast': [], 'kernel': [], 'verdict_only': [], 'numpy_check_poses': [],
+               'baseline_lp': []}
+
+    def block(name, function, calls):
+        def measure():
+            times = _per_call_us(function, poses, calls)
+            samples[name].append(times)
+            return np.median(times)
+        return measure
+
+    medians = _interleaved({
+        'fast': block('fast', checker.check, s.single_calls),
+        'kernel': block('kernel', lambda p: check_one(p, geo, segs, pairs, rsum, row),
+                        s.single_calls),
+        'verdict_only': block('verdict_only', checker.safe, s.single_calls),
+        'numpy_check_poses': block('numpy_check_poses', lambda p: check_poses(manip, p, thr),
+                                   s.baseline_calls),
+        'baseline_lp': block('baseline_lp', lambda p: straightforward_check(manip, p, thr),
+                             s.baseline_calls),
+    }, s.repeat)
+    fast = _median(medians['fast'])
+    baseline = _median(medians['baseline_lp'])
+    all_fast = np.concatenate(samples['fast'])
+    return {
+        'figures': {
+            'fast_check_us_median': fast,
+            'fast_check_us_p99': float(np.percentile(all_fast, 99)),
+            'kernel_only_us_median': _median(medians['kernel']),
+            'verdict_only_us_median': _median(medians['verdict_only']),
+        },
+        'baseline': {
+            'numpy_highs_lp_us_median': baseline,
+            'numpy_check_poses_us_median': _median(medians['numpy_check_poses']),
+        },
+        'speedup_vs_baseline': baseline / fast,
+        'meets_goal': fast <= 20.0,
+        'details': {'calls_per_repetition': s.single_calls,
+                    'baseline_calls_per_repetition': s.baseline_calls,
+                    'repetitions': s.repeat, 'poses': '64 random + 1 safe, cycled',
+                    'per_repetition_medians_us': medians},
+    }
+
+
+def row2(ctx) -> dict:
+    from ..model.safety import check_poses
+    manip, thr, checker, s = ctx['manipulator'], ctx['thresholds'], ctx['checker'], ctx['s']
+    poses = random_poses(s.batch_poses)
+    loop = poses[:s.loop_poses]
+    numpy_batch = poses[:s.numpy_batch_poses]
+    safe_poses = SAFE_POSE + np.random.default_rng(5).normal(0, 0.01, (s.batch_poses, 7))
+
+    def rate(function, batch):
+        def measure():
+            start = time.perf_counter()
+            function(batch)
+            return len(batch) / (time.perf_counter() - start)
+        return measure
+
+    def python_loop(batch):
+        for pose in batch:
+            checker.check(pose)
+
+    with numba_threads(1):
+        checker.check_rows(poses[:10])
+        checker.safe_batch(poses[:10])
+        rates = _interleaved({
+            'fast_batch': rate(checker.check_rows, poses),
+            'verdict_only_batch': rate(checker.safe_batch, poses),
+            'verdict_only_batch_safe_poses': rate(checker.safe_batch, safe_poses),
+            'fast_single_pose_python_loop': rate(python_loop, loop),
+            'numpy_check_poses_batched': rate(lambda b: check_poses(manip, b, thr),
+                                              numpy_batch),
+        }, s.repeat)
+    import numba
+    threads = numba.config.NUMBA_NUM_THREADS
+    with numba_threads(threads):
+        checker.check_rows(poses[:1024])
+        all_threads = _interleaved({'fast_batch_all_threads': rate(checker.check_rows, poses)},
+                                   s.repeat)
+    safe_fraction = float(np.mean(checker.safe_batch(poses)))
+    fast = _median(rates['fast_batch'])
+    return {
+        'figures': {
+            'fast_batch_poses_per_s': fast,
+            'verdict_only_batch_poses_per_s': _median(rates['verdict_only_batch']),
+            'verdict_only_batch_safe_poses_per_s':
+                _median(rates['verdict_only_batch_safe_poses']),
+            'fast_batch_all_threads_poses_per_s': _median(all_threads['fast_batch_all_threads']),
+        },
+        'baseline': {
+            'fast_single_pose_python_loop_poses_per_s':
+                _median(rates['fast_single_pose_python_loop']),
+            'numpy_check_poses_batched_poses_per_s':
+                _median(rates['numpy_check_poses_batched']),
+        },
+        'meets_goal': fast >= 1e6,
+        'details': {'poses': s.batch_poses, 'loop_poses': s.loop_poses,
+                    'numpy_batch_poses': s.numpy_batch_poses, 'repetitions': s.repeat,
+                    'safe_fraction_random_poses': safe_fraction, 'all_threads': threads,
+                    'per_repetition_poses_per_s': {**rates, **all_threads}},
+    }
+
+
+def motion_path(steps: int, rate_hz: float = 1000.0) -> np.ndarray:
+    """A 1 kHz command stream around SAFE_POSE: x, z and phi_x, phi_z oscillate (up to
+    0.31 m/s and 0.16 rad/s), (steps + 1, 7)."""
+    t = np.arange(steps + 1) / rate_hz
+    path = np.tile(SAFE_POSE, (steps + 1, 1))
+    w = 2 * np.pi * 0.5
+    path[:, 0] += 0.1 * np.sin(w * t)
+    path[:, 2] += 0.1 * np.sin(0.5 * w * t)
+    path[:, 3] += 0.05 * np.sin(w * t)
+    path[:, 5] += 0.05 * np.sin(0.7 * w * t)
+    return path
+
+
+def row3(ctx) -> dict:
+    try:
+        motion = importlib.import_module('cdpm_twin.model.motion')
+    except ImportError as error:
+        return {'not_available': f'cdpm_twin.model.motion not available yet ({error})'}
+    motion_checker = getattr(motion, 'MotionChecker', None)
+    if motion_checker is None:
+        return {'not_available': 'cdpm_twin.model.motion has no MotionChecker yet '
+                                 '(hook: MotionChecker(manipulator, thresholds, '
+                                 'start_pose=...).check(end_pose))'}
+    from ..model.safety import check_poses
+    manip, thr, checker, s = ctx['manipulator'], ctx['thresholds'], ctx['checker'], ctx['s']
+    path = motion_path(s.motion_steps)
+    start = time.perf_counter()
+    mc = motion_checker(manip, thr, start_pose=path[0])
+    mc.check(path[1], advance=False)
+    compile_s = time.perf_counter() - start
+    end_safe = check_poses(manip, path, thr).safe
+    if not np.all(end_safe):
+        return {'not_available': 'bench motion path is not safe at every step (bench bug)'}
+
+    motion_times = []
+    vetoes = []
+
+    def run_motion():
+        mc.reset(path[0])
+        times = np.empty(len(path) - 1)
+        vetoed = 0
+        for k in range(1, len(path)):
+            begin = time.perf_counter()
+            result = mc.check(path[k])
+            times[k - 1] = time.perf_counter() - begin
+            vetoed += not result.safe
+            if not result.safe:
+                mc.reset(path[k])
+        motion_times.append(times * 1e6)
+        vetoes.append(vetoed)
+        return np.median(times) * 1e6
+
+    ends = list(path[1:])
+    medians = _interleaved({
+        'motion': run_motion,
+        'end_pose_fast': lambda: np.median(_per_call_us(checker.check, ends, len(ends))),
+        'end_pose_numpy': lambda: np.median(_per_call_us(lambda p: check_poses(manip, p, thr),
+                                                         ends[:100], 100)),
+    }, s.repeat)
+    step = _median(medians['motion'])
+    end_fast = _median(medians['end_pose_fast'])
+    every = np.concatenate(motion_times)
+    return {
+        'figures': {'motion_step_us_median': step,
+                    'motion_step_us_p99': float(np.percentile(every, 99)),
+                    'ratio_to_fast_end_pose_check': step / end_fast},
+        'baseline': {'end_pose_fast_check_us_median': end_fast,
+                     'end_pose_numpy_check_us_median': _median(medians['end_pose_numpy'])},
+        'meets_goal': bool(step <= 100.0 and step <= 5.0 * end_fast),
+        'details': {'steps': s.motion_steps, 'repetitions': s.repeat,
+                    'first_call_incl_compile_s': compile_s,
+                    'vetoed_steps_per_repetition': vetoes,
+                    'path': 'SAFE_POSE, x/z +-0.1 m, phi_x/phi_z +-0.05 rad, 1 kHz steps'},
+    }
+
+
+def row6(ctx) -> dict:
+    from ..model.fast_check import O_BITS
+    try:
+        workspace = importlib.import_module('cdpm_twin.model.workspace')
+        sweep, box_grid = workspace.sweep_workspace, workspace.box_grid
+        default_bounds = workspace.default_bounds
+    except (ImportError, AttributeError) as error:
+        sweep = None
+        reason = f'cdpm_twin.model.workspace not usable ({error})'
+    manip, thr, checker, s = ctx['manipulator'], ctx['thresholds'], ctx['checker'], ctx['s']
+    if sweep is not None:
+        grid = box_grid(default_bounds(manip), s.workspace_resolution_m)
+        strokes = workspace.stroke_grid(manip, 9)
+        positions = grid.positions().reshape(-1, 3)
+    else:
+        axis = np.arange(0.0, 10.0 + 1e-9, s.workspace_resolution_m)
+        positions = np.stack(np.meshgrid(axis, axis, np.arange(0.0, 8.0 + 1e-9,
+                                         s.workspace_resolution_m), indexing='ij'),
+                             -1).reshape(-1, 3)
+        strokes = np.linspace(manip.stroke_min_m, manip.stroke_max_m, 9)
+    poses = np.zeros((len(positions), len(strokes), 7))
+    poses[..., 0:3] = positions[:, None, :]
+    poses[..., 6] = strokes
+    poses = poses.reshape(-1, 7)
+    out = {}
+
+    def timed(function):
+        start = time.perf_counter()
+        value = function()
+        return time.perf_counter() - start, value
+
+    with numba_threads(1):
+        fast_s, rows = timed(lambda: checker.check_rows(poses))
+        verdict_s, safe = timed(lambda: checker.safe_batch(poses))
+    figures = {'fast_batch_poses_per_s': len(poses) / fast_s,
+               'verdict_only_batch_poses_per_s': len(poses) / verdict_s}
+    baseline = {}
+    details = {'poses': len(poses), 'resolution_m': s.workspace_resolution_m,
+               'strokes': len(strokes), 'orientations': 1,
+               'safe_fraction': float(np.mean(safe))}
+    if sweep is not None:
+        sweep_s, result = timed(lambda: sweep(manip, grid, strokes=strokes, thresholds=thr))
+        baseline['workspace_sweep_workspace_numpy_poses_per_s'] = len(poses) / sweep_s
+        reference = result.flags['safe'].reshape(-1)
+        details['fast_safe_agrees_with_sweep'] = bool(np.array_equal(
+            reference, rows[:, O_BITS] == 0) and np.array_equal(reference, safe))
+    else:
+        details['note'] = reason + '; fast batch check on a plain grid instead'
+    out.update({'figures': figures, 'baseline': baseline, 'meets_goal': None,
+                'details': details})
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Rows 4, 5: processes over DDS
+
+class Processes:
+    """Subprocesses of one scenario, each with its log file; stopped by pid on exit."""
+
+    def __init__(self, workdir: str, domain: int):
+        self.workdir = workdir
+        self.env = dict(os.environ)
+        self.env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.env['ROS_DOMAIN_ID'] = str(domain)
+        self.env.setdefault('ROS_LOG_DIR', os.path.join(workdir, 'ros_log'))
+        path = self.env.get('PYTHONPATH', '')
+        if PACKAGE_ROOT not in path.split(os.pathsep):
+            self.env['PYTHONPATH'] = os.pathsep.join(p for p in (PACKAGE_ROOT, path) if p)
+        prefix = self.env.get('AMENT_PREFIX_PATH', '')
+        if sys.prefix not in prefix.split(os.pathsep):
+            self.env['AMENT_PREFIX_PATH'] = os.pathsep.join(p for p in (sys.prefix, prefix) if p)
+        self.procs = []
+
+    def start(self, name: str, args: list, stdin=False) -> subprocess.Popen:
+        log = open(os.path.join(self.workdir, f'{name}.log'), 'w', encoding='utf-8')
+        proc = subprocess.Popen([sys.executable] + args, env=self.env, cwd=self.workdir,
+                                stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+                                stdout=subprocess.PIPE, stderr=log, text=True)
+        proc.bench_name = name
+        proc.bench_log = log
+        self.procs.append(proc)
+        return proc
+
+    def log_tail(self, name: str, lines: int = 5) -> str:
+        try:
+            with open(os.path.join(self.workdir, f'{name}.log'), encoding='utf-8') as stream:
+                return ' | '.join(stream.read().strip().splitlines()[-lines:])
+        except OSError:
+            return ''
+
+    def stop(self, proc: subprocess.Popen, timeout: float = 10.0) -> None:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+
+    def stop_all(self) -> None:
+        """SIGINT to every process still running, then wait for each (kill after 10 s)."""
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in reversed(self.procs):
+            self.stop(proc)
+            if not proc.bench_log.closed:
+                proc.bench_log.close()
+
+
+def _wait_line(proc: subprocess.Popen, expected: str, timeout: float) -> bool:
+    """Read proc's stdout until a line equal to `expected` (True) or timeout/exit (False)."""
+    found = threading.Event()
+
+    def reader():
+        for line in proc.stdout:
+            if line.strip() == expected:
+                found.set()
+                return
+
+    thread = threading.Thread(target=reader, daemon=True)
+    thread.start()
+    found.wait(timeout)
+    return found.is_set()
+
+
+_used_domains: set = set()
+
+
+def _domain() -> int:
+    choices = [d for d in range(101, 131) if d not in _used_domains] or list(range(101, 131))
+    domain = random.SystemRandom().choice(choices)
+    _used_domains.add(domain)
+    return domain
+
+
+class LatencyScenario:
+    """One scenario of row 4, in phases (so that two can run at once). kind: 'one_hop'
+    (source -> sink), 'bare' (source -> relay -> relay -> sink) or 'twin'
+    (source -> kinematics_node -> safety_monitor -> sink). Latency = receive wall clock in
+    the sink - the command's header.stamp (the source's wall clock at publish)."""
+
+    RELAY = ['-m', 'cdpm_twin.tools.bench_relay']
+
+    def __init__(self, kind: str, seconds: float, executor: str = 'events'):
+        self.kind, self.seconds, self.executor = kind, seconds, executor
+        self.began = time.monotonic()
+        self._tmp = tempfile.TemporaryDirectory(prefix=f'cdpm_bench_{kind}_')
+        self.workdir = self._tmp.name
+        self.procs = Processes(self.workdir, _domain())
+        self.sent_file = os.path.join(self.workdir, 'sent.json')
+        self.received_file = os.path.join(self.workdir, 'received.json')
+        self.error = None
+        self.connect_s = None
+
+    def start(self) -> None:
+        from ..model.manipulator import package_share_path
+        relay, procs = self.RELAY, self.procs
+        source_topic, sink_topic = 'pose_command', 'approved_setpoints'
+        if self.kind == 'one_hop':
+            source_topic = sink_topic = 'bench_hop'
+        self.sink = procs.start('sink', relay + ['sink', '--topic', sink_topic, '--out',
+                                                 self.received_file, '--executor',
+                                                 self.executor])
+        if self.kind == 'bare':
+            for k, (sub, pub) in enumerate((('pose_command', 'pose_to_check'),
+                                            ('pose_to_check', 'approved_setpoints')), 1):
+                procs.start(f'relay_{k}', relay + ['relay', '--sub', sub, '--pub', pub,
+                                                   '--name', f'relay_{k}', '--executor',
+                                                   self.executor])
+        elif self.kind == 'twin':
+            for node in ('kinematics_node', 'safety_monitor'):
+                params = package_share_path('params', f'{node}.yaml')
+                extra = ['--ros-args', '--params-file', params] if os.path.exists(params) else []
+                procs.start(node, ['-m', f'cdpm_twin.nodes.{node}'] + extra)
+        self.source = procs.start('source', relay + ['source', '--topic', source_topic,
+                                                     '--rate', '1000', '--duration',
+                                                     str(self.seconds), '--out',
+                                                     self.sent_file], stdin=True)
+        self._started = time.monotonic()
+
+    def wait_connected(self, timeout: float = 90.0) -> bool:
+        if not _wait_line(self.sink, 'first', timeout):
+            dead = [p.bench_name for p in self.procs.procs if p.poll() is not None]
+            tails = '; '.join(f'{n}: {self.procs.log_tail(n)}' for n in dead)
+            self.error = (f'{self.kind}: no message reached the subscriber within '
+                          f'{timeout:.0f} s (exited: {dead or "none"}; {tails})')
+            return False
+        self.connect_s = time.monotonic() - self._started
+        return True
+
+    def go(self) -> None:
+        self.source.stdin.write('go\n')
+        self.source.stdin.flush()
+
+    def wait_sent(self) -> None:
+        try:
+            self.source.wait(self.seconds + 30.0)
+        except subprocess.TimeoutExpired:
+            self.error = f'{self.kind}: the source did not finish'
+
+    def finish(self) -> dict:
+        """Stop everything and return the figures (or {'not_available': reason})."""
+        try:
+            if self.error is None:
+                self.procs.stop(self.sink)
+                with open(self.sent_file, encoding='utf-8') as stream:
+                    sent = json.load(stream)
+                with open(self.received_file, encoding='utf-8') as stream:
+                    received = json.load(stream)['received']
+        except (OSError, ValueError, KeyError) as error:
+            self.error = f'{self.kind}: no results ({error}); sink: {self.procs.log_tail("sink")}'
+        finally:
+            self.procs.stop_all()
+            self._tmp.cleanup()
+        if self.error is not None:
+            return {'not_available': self.error}
+        arrival = {}
+        duplicates = 0
+        for stamp, recv in received:
+            if stamp in arrival:
+                duplicates += 1
+            else:
+                arrival[stamp] = recv
+        stamps = sent['sent']
+        latency_ms = np.array([arrival[t] - t for t in stamps if t in arrival],
+                              dtype=float) / 1e6
+        out = {'sent': len(stamps), 'received': int(len(latency_ms)),
+               'lost': int(len(stamps) - len(latency_ms)), 'duplicates': duplicates,
+               'seconds': self.seconds, 'executor': self.executor,
+               'connect_s': self.connect_s, 'wall_s': time.monotonic() - self.began,
+               'source_schedule_lateness_ms_p99':
+                   float(np.percentile(sent['late_ns'], 99) / 1e6) if sent['late_ns'] else None}
+        if len(latency_ms):
+            out.update({'p50_ms': float(np.percentile(latency_ms, 50)),
+                        'p99_ms': float(np.percentile(latency_ms, 99)),
+                        'max_ms': float(np.max(latency_ms))})
+        return out
+
+
+def latency_runs(scenarios: list) -> list:
+    """Run scenarios at the same time (one scenario: alone); their figures, in order."""
+    try:
+        for scenario in scenarios:
+            scenario.start()
+        ready = [scenario.wait_connected() for scenario in scenarios]
+        if all(ready):
+            for scenario in scenarios:
+                scenario.go()
+            for scenario in scenarios:
+                scenario.wait_sent()
+            # let queued messages arrive (the twin can be hundreds of ms behind)
+            time.sleep(1.0 if any(sc.kind == 'twin' for sc in scenarios) else 0.5)
+    except BaseException:
+        for scenario in scenarios:
+            scenario.procs.stop_all()
+        raise
+    return [scenario.finish() for scenario in scenarios]
+
+
+def latency_run(kind: str, seconds: float, executor: str = 'events') -> dict:
+    return latency_runs([LatencyScenario(kind, seconds, executor)])[0]
+
+
+def row4(ctx) -> dict:
+    s = ctx['s']
+    figures, details, baseline = {}, {}, {}
+    import importlib.util
+    if importlib.util.find_spec('rclpy') is None:
+        return {'not_available': 'rclpy is not installed'}
+    executors = ('single', 'events')
+    if s.quick:     # both one-hop runs at once (separate domains): saves a scenario's start-up
+        hops = latency_runs([LatencyScenario('one_hop', s.hop_seconds, e) for e in executors])
+    else:
+        hops = [latency_run('one_hop', s.hop_seconds, e) for e in executors]
+    for executor, run in zip(executors, hops):
+        run['concurrent_with_other_executor'] = s.quick
+        details[f'one_hop_{executor}'] = run
+        if 'p99_ms' in run:
+            figures[f'one_hop_{executor}_p50_ms'] = run['p50_ms']
+            figures[f'one_hop_{executor}_p99_ms'] = run['p99_ms']
+    bare = latency_run('bare', s.chain_seconds, 'events')
+    details['bare_chain'] = bare
+    for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
+        if key in bare:
+            baseline[f'bare_chain_{key}'] = bare[key]
+    nodes = [os.path.join(PACKAGE_ROOT, 'cdpm_twin', 'nodes', f'{n}.py')
+             for n in ('kinematics_node', 'safety_monitor')]
+    if all(os.path.exists(n) for n in nodes):
+        twin = latency_run('twin', s.chain_seconds, 'events')
+    else:
+        twin = {'not_available': 'twin nodes (kinematics_node, safety_monitor) not written yet'}
+    details['twin_chain'] = twin
+    if 'p99_ms' in twin:
+        for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
+            figures[f'twin_{key}'] = twin[key]
+        if 'p99_ms' in bare:
+            figures['twin_p99_over_bare_p99'] = twin['p99_ms'] / bare['p99_ms']
+        meets = (twin['p99_ms'] <= 2.0 and twin['lost'] == 0
+                 and figures.get('twin_p99_over_bare_p99', np.inf) <= 1.25)
+    else:
+        meets = None
+    out = {'figures': figures, 'baseline': baseline, 'meets_goal': meets,
+           'details': details}
+    missing = {k: v['not_available'] for k, v in details.items() if 'not_available' in v}
+    if missing:
+        out['partly_not_available'] = missing
+    if not figures:
+        out = {'not_available': '; '.join(f'{k}: {v.get("not_available")}'
+                                          for k, v in details.items()), 'details': details}
+    return out
+
+
+def _count_bag_messages(bag_dir: str) -> dict:
+    from mcap.reader import make_reader
+    counts = {}
+    for root, _dirs, files in os.walk(bag_dir):
+        for name in sorted(files):
+            if not name.endswith('.mcap'):
+                continue
+            with open(os.path.join(root, name), 'rb') as stream:
+                reader = make_reader(stream)
+                for _schema, channel, _message in reader.iter_messages():
+                    counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    return counts
+
+
+def row5(ctx) -> dict:
+    s = ctx['s']
+    if not os.path.exists(os.path.join(PACKAGE_ROOT, 'cdpm_twin', 'nodes', 'recorder.py')):
+        return {'not_available': 'cdpm_twin/nodes/recorder.py not written yet'}
+    relay = ['-m', 'cdpm_twin.tools.bench_relay']
+    with tempfile.TemporaryDirectory(prefix='cdpm_bench_recorder_') as workdir:
+        procs = Processes(workdir, _domain())
+        bag = os.path.join(workdir, 'bag')
+        sent_file = os.path.join(workdir, 'sent.json')
+        try:
+            recorder = procs.start('recorder', ['-m', 'cdpm_twin.nodes.recorder', '--ros-args',
+                                                '-p', f'output_dir:={bag}'])
+            source = procs.start('topics', relay + ['topics', '--rate', '1000', '--duration',
+                                                    str(s.recorder_seconds), '--out',
+                                                    sent_file])
+            try:
+                source.wait(s.recorder_seconds + 60.0)
+            except subprocess.TimeoutExpired:
+                return {'not_available': 'recorder row: the publisher did not finish'}
+            time.sleep(0.5)
+            procs.stop(recorder, timeout=30.0)
+            if not os.path.exists(sent_file):
+                return {'not_available': f'recorder row: publisher failed: '
+                                         f'{procs.log_tail("topics")}'}
+            with open(sent_file, encoding='utf-8') as stream:
+                sent = json.load(stream)
+            if not sent['matched']:
+                return {'not_available': 'recorder did not subscribe every topic within 30 s: '
+                                         f'{procs.log_tail("recorder")}'}
+            try:
+                written = _count_bag_messages(bag)
+            except Exception as error:  # noqa: BLE001 - report, do not crash the bench
+                return {'not_available': f'cannot read the bag: {error!r}'}
+        finally:
+            procs.stop_all()
+    written = {(t if t.startswith('/') else '/' + t): n for t, n in written.items()}
+
+    def count(topic):
+        return written.get(topic if topic.startswith('/') else '/' + topic, 0)
+
+    total_sent = sum(sent['sent'].values())
+    total_written = sum(count(t) for t in sent['sent'])
+    lost = {t: n - count(t) for t, n in sent['sent'].items()}
+    return {
+        'figures': {'messages_per_s_written': total_written / sent['seconds'],
+                    'lost': int(sum(max(v, 0) for v in lost.values()))},
+        'baseline': {},
+        'meets_goal': sum(max(v, 0) for v in lost.values()) == 0,
+        'details': {'topics': len(sent['sent']), 'seconds': sent['seconds'],
+                    'sent': total_sent, 'written': total_written,
+                    'publish_rate_achieved_per_topic_hz':
+                        total_sent / len(sent['sent']) / sent['seconds'],
+                    'lost_per_topic': lost, 'written_per_topic': written,
+                    'all_acked': sent['all_acked']},
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Table and entry point
+
+def _fmt(value) -> str:
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, (int, np.integer)):
+        return f'{value:,}'
+    if isinstance(value, float):
+        if abs(value) >= 1e3:
+            return f'{value:,.0f}'
+        return f'{value:.3g}'
+    return str(value)
+
+
+def table(result: dict) -> str:
+    lines = [f"cdpm-twin bench{' --quick' if result['quick'] else ''}: "
+             f"{result['machine']['cpu_model']}, {result['machine']['cpus_available']} cpus, "
+             f"load {result['machine']['load_average_at_start'][0]:.2f}, "
+             f"numba {result['machine']['numba']}, compile/cache load "
+             f"{result['compile_s']:.1f} s"]
+    for key in ROWS:
+        row = result['rows'].get(key)
+        if row is None:
+            continue
+        lines.append(f'| {key} | {TITLES[key]} | goal {GOALS[key]} |')
+        if 'not_available' in row:
+            lines.append(f'|   | not available: {row["not_available"]} |')
+            continue
+        for name, value in row.get('figures', {}).items():
+            lines.append(f'|   | {name} | {_fmt(value)} |')
+        for name, value in row.get('baseline', {}).items():
+            lines.append(f'|   | baseline {name} | {_fmt(value)} |')
+        for name, reason in row.get('partly_not_available', {}).items():
+            lines.append(f'|   | {name}: not available: {reason} |')
+        if 'speedup_vs_baseline' in row:
+            lines.append(f"|   | speed-up vs baseline | {row['speedup_vs_baseline']:.0f}x |")
+        lines.append(f"|   | meets goal | {row.get('meets_goal')} |")
+    return '\n'.join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='cdpm-twin bench', description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--quick', action='store_true', help='short runs (CI smoke test)')
+    parser.add_argument('--json', metavar='FILE', help='write the results as JSON')
+    parser.add_argument('--repeat', type=int, metavar='N',
+                        help='repetitions per timing, median taken (default 7, quick 3)')
+    parser.add_argument('--rows', default=','.join(ROWS),
+                        help='comma-separated rows to run (default all)')
+    return parser
+
+
+def run(quick: bool = False, repeat: int | None = None, rows=ROWS) -> dict:
+    from ..model.fast_check import FastChecker, warm_up
+    from ..model.manipulator import package_share_path, thesis_manipulator
+    from ..model.safety import load_thresholds
+    began = time.perf_counter()
+    settings = Settings(quick, repeat)
+    manipulator = thesis_manipulator()
+    thresholds = load_thresholds(package_share_path('params', 'safety_monitor.yaml'))
+    compile_s = warm_up(manipulator)
+    ctx = {'manipulator': manipulator, 'thresholds': thresholds, 's': settings,
+           'checker': FastChecker(manipulator, thresholds)}
+    result = {'command': 'cdpm-twin bench' + (' --quick' if quick else '')
+              + (f' --repeat {repeat}' if repeat else ''),
+              'quick': quick, 'repeat': settings.repeat, 'machine': machine_info(),
+              'compile_s': compile_s, 'rows': {}, 'goals': GOALS, 'titles': TITLES,
+              'started_unix': time.time()}
+    functions = {'1': row1, '2': row2, '3': row3, '4': row4, '5': row5, '6': row6}
+    for key in rows:
+        start = time.perf_counter()
+        try:
+            row = functions[key](ctx)
+        except Exception as error:  # noqa: BLE001 - one broken row must not hide the others
+            row = {'not_available': f'row {key} failed: {type(error).__name__}: {error}'}
+        row['title'] = TITLES[key]
+        row['goal'] = GOALS[key]
+        row['seconds'] = time.perf_counter() - start
+        result['rows'][key] = row
+        print(f'[bench] row {key} done in {row["seconds"]:.1f} s', file=sys.stderr, flush=True)
+    result['machine']['load_average_at_end'] = list(os.getloadavg())
+    result['total_s'] = time.perf_counter() - began
+    return result
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.bool_,)):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return value if np.isfinite(value) else str(value)
+    return value
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    rows = [r.strip() for r in args.rows.split(',') if r.strip()]
+    unknown = [r for r in rows if r not in ROWS]
+    if unknown:
+        print(f'cdpm-twin bench: unknown rows {unknown} (known: {", ".join(ROWS)})',
+              file=sys.stderr)
+        return 2
+    if args.repeat is not None and args.repeat < 1:
+        print('cdpm-twin bench: --repeat must be >= 1', file=sys.stderr)
+        return 2
+    result = _jsonable(run(args.quick, args.repeat, rows))
+    print(table(result))
+    print(f"[bench] total {result['total_s']:.1f} s", file=sys.stderr)
+    if args.json:
+        with open(args.json, 'w', encoding='utf-8') as stream:
+            json.dump(result, stream, indent=1)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

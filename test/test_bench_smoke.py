@@ -1,0 +1,51 @@
+"""`cdpm-twin bench --quick` runs end to end and reports every row: numeric figures, or an
+explicit reason why a row is not available. No timing assertions (shared CI machines)."""
+import json
+import numbers
+import os
+import subprocess
+import sys
+
+from cdpm_twin.tools import bench
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _numeric(value):
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def test_quick_bench_reports_every_row(tmp_path):
+    out = tmp_path / 'bench.json'
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(p for p in (REPO_ROOT, env.get('PYTHONPATH')) if p)
+    # The timeout only guards against a hang: --quick takes about a minute here (plus the
+    # numba compile on a cold cache).
+    done = subprocess.run([sys.executable, '-m', 'cdpm_twin.tools.bench', '--quick', '--json',
+                           str(out)], cwd=str(tmp_path), env=env, capture_output=True,
+                          text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    result = json.loads(out.read_text())
+    machine = result['machine']
+    for key in ('cpu_model', 'logical_cpus', 'python', 'numpy', 'numba',
+                'openblas_coretype_set'):
+        assert key in machine
+    assert result['quick'] is True
+    assert set(result['rows']) == set(bench.ROWS)
+    for key, row in result['rows'].items():
+        assert row['title'] and row['goal'], key
+        if 'not_available' in row:
+            assert isinstance(row['not_available'], str) and row['not_available'], key
+            continue
+        figures = row['figures']
+        assert figures, f'row {key}: no figures'
+        assert all(_numeric(v) for v in figures.values()), (key, figures)
+        assert all(_numeric(v) for v in row.get('baseline', {}).values()), key
+    for key in ('1', '2'):     # the model rows never depend on colleagues' modules
+        assert 'not_available' not in result['rows'][key]
+    assert '| 1 |' in done.stdout and '| 6 |' in done.stdout
+
+
+def test_bad_arguments():
+    assert bench.main(['--rows', '9']) == 2
+    assert bench.main(['--repeat', '0']) == 2
