@@ -126,7 +126,9 @@ class Settings:
         self.loop_poses = 2_000 if quick else 20_000
         self.numpy_batch_poses = 2_048 if quick else 8_192
         self.motion_steps = 300 if quick else 3_000
-        self.hop_seconds = 1.0 if quick else 20.0
+        self.hop_seconds = 1.0 if quick else 5.0
+        self.hop_runs = 1 if quick else 4                  # per executor, alternating
+        self.twin_slow_seconds = 10.0
         self.chain_seconds = 5.0 if quick else 60.0
         self.recorder_seconds = 2.0 if quick else 60.0
         self.workspace_resolution_m = 1.0 if quick else 0.5
@@ -222,9 +224,13 @@ def row1(ctx) -> dict:
     samples = {'fast': [], 'kernel': [], 'verdict_only': [], 'numpy_check_poses': [],
                'baseline_lp': []}
 
+    cpu_us = {name: [] for name in samples}
+
     def block(name, function, calls):
         def measure():
+            cpu = time.thread_time()
             times = _per_call_us(function, poses, calls)
+            cpu_us[name].append((time.thread_time() - cpu) / calls * 1e6)
             samples[name].append(times)
             return np.median(times)
         return measure
@@ -258,7 +264,9 @@ def row1(ctx) -> dict:
         'details': {'calls_per_repetition': s.single_calls,
                     'baseline_calls_per_repetition': s.baseline_calls,
                     'repetitions': s.repeat, 'poses': '64 random + 1 safe, cycled',
-                    'per_repetition_medians_us': medians},
+                    'per_repetition_medians_us': medians,
+                    'cpu_time_us_per_call_mean_median': {k: _median(v)
+                                                         for k, v in cpu_us.items()}},
     }
 
 
@@ -270,11 +278,16 @@ def row2(ctx) -> dict:
     numpy_batch = poses[:s.numpy_batch_poses]
     safe_poses = SAFE_POSE + np.random.default_rng(5).normal(0, 0.01, (s.batch_poses, 7))
 
-    def rate(function, batch):
+    cpu_rates = {}
+
+    def rate(function, batch, name=None):
         def measure():
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.thread_time()
             function(batch)
-            return len(batch) / (time.perf_counter() - start)
+            wall, cpu = time.perf_counter() - start, time.thread_time() - cpu
+            if name:
+                cpu_rates.setdefault(name, []).append(len(batch) / cpu)
+            return len(batch) / wall
         return measure
 
     def python_loop(batch):
@@ -285,9 +298,10 @@ def row2(ctx) -> dict:
         checker.check_rows(poses[:10])
         checker.safe_batch(poses[:10])
         rates = _interleaved({
-            'fast_batch': rate(checker.check_rows, poses),
-            'verdict_only_batch': rate(checker.safe_batch, poses),
-            'verdict_only_batch_safe_poses': rate(checker.safe_batch, safe_poses),
+            'fast_batch': rate(checker.check_rows, poses, 'fast_batch'),
+            'verdict_only_batch': rate(checker.safe_batch, poses, 'verdict_only_batch'),
+            'verdict_only_batch_safe_poses': rate(checker.safe_batch, safe_poses,
+                                                  'verdict_only_batch_safe_poses'),
             'fast_single_pose_python_loop': rate(python_loop, loop),
             'numpy_check_poses_batched': rate(lambda b: check_poses(manip, b, thr),
                                               numpy_batch),
@@ -318,6 +332,8 @@ def row2(ctx) -> dict:
         'details': {'poses': s.batch_poses, 'loop_poses': s.loop_poses,
                     'numpy_batch_poses': s.numpy_batch_poses, 'repetitions': s.repeat,
                     'safe_fraction_random_poses': safe_fraction, 'all_threads': threads,
+                    'cpu_time_poses_per_s_median': {k: _median(v)
+                                                    for k, v in cpu_rates.items()},
                     'per_repetition_poses_per_s': {**rates, **all_threads}},
     }
 
@@ -542,8 +558,9 @@ class LatencyScenario:
 
     RELAY = ['-m', 'cdpm_twin.tools.bench_relay']
 
-    def __init__(self, kind: str, seconds: float, executor: str = 'events'):
-        self.kind, self.seconds, self.executor = kind, seconds, executor
+    def __init__(self, kind: str, seconds: float, executor: str = 'events',
+                 rate_hz: float = 1000.0):
+        self.kind, self.seconds, self.executor, self.rate_hz = kind, seconds, executor, rate_hz
         self.began = time.monotonic()
         self._tmp = tempfile.TemporaryDirectory(prefix=f'cdpm_bench_{kind}_')
         self.workdir = self._tmp.name
@@ -574,7 +591,7 @@ class LatencyScenario:
                 extra = ['--ros-args', '--params-file', params] if os.path.exists(params) else []
                 procs.start(node, ['-m', f'cdpm_twin.nodes.{node}'] + extra)
         self.source = procs.start('source', relay + ['source', '--topic', source_topic,
-                                                     '--rate', '1000', '--duration',
+                                                     '--rate', str(self.rate_hz), '--duration',
                                                      str(self.seconds), '--out',
                                                      self.sent_file], stdin=True)
         self._started = time.monotonic()
@@ -627,7 +644,7 @@ class LatencyScenario:
                               dtype=float) / 1e6
         out = {'sent': len(stamps), 'received': int(len(latency_ms)),
                'lost': int(len(stamps) - len(latency_ms)), 'duplicates': duplicates,
-               'seconds': self.seconds, 'executor': self.executor,
+               'seconds': self.seconds, 'executor': self.executor, 'rate_hz': self.rate_hz,
                'connect_s': self.connect_s, 'wall_s': time.monotonic() - self.began,
                'source_schedule_lateness_ms_p99':
                    float(np.percentile(sent['late_ns'], 99) / 1e6) if sent['late_ns'] else None}
@@ -658,8 +675,9 @@ def latency_runs(scenarios: list) -> list:
     return [scenario.finish() for scenario in scenarios]
 
 
-def latency_run(kind: str, seconds: float, executor: str = 'events') -> dict:
-    return latency_runs([LatencyScenario(kind, seconds, executor)])[0]
+def latency_run(kind: str, seconds: float, executor: str = 'events',
+                rate_hz: float = 1000.0) -> dict:
+    return latency_runs([LatencyScenario(kind, seconds, executor, rate_hz)])[0]
 
 
 def row4(ctx) -> dict:
@@ -670,15 +688,27 @@ def row4(ctx) -> dict:
         return {'not_available': 'rclpy is not installed'}
     executors = ('single', 'events')
     if s.quick:     # both one-hop runs at once (separate domains): saves a scenario's start-up
-        hops = latency_runs([LatencyScenario('one_hop', s.hop_seconds, e) for e in executors])
-    else:
-        hops = [latency_run('one_hop', s.hop_seconds, e) for e in executors]
-    for executor, run in zip(executors, hops):
-        run['concurrent_with_other_executor'] = s.quick
-        details[f'one_hop_{executor}'] = run
-        if 'p99_ms' in run:
-            figures[f'one_hop_{executor}_p50_ms'] = run['p50_ms']
-            figures[f'one_hop_{executor}_p99_ms'] = run['p99_ms']
+        runs = [latency_runs([LatencyScenario('one_hop', s.hop_seconds, e)
+                              for e in executors])]
+    else:           # alternating runs, so that a burst of load on the machine hits both
+        runs = [[latency_run('one_hop', s.hop_seconds, e) for e in executors]
+                for _ in range(s.hop_runs)]
+    for k, executor in enumerate(executors):
+        mine = [run[k] for run in runs]
+        ok = [r for r in mine if 'p99_ms' in r]
+        summary = {'runs': mine, 'concurrent_with_other_executor': s.quick,
+                   'seconds_per_run': s.hop_seconds}
+        if ok:
+            summary.update({
+                'p50_ms': _median([r['p50_ms'] for r in ok]),
+                'p99_ms': _median([r['p99_ms'] for r in ok]),
+                'max_ms': max(r['max_ms'] for r in ok),
+                'lost': sum(r['lost'] for r in ok)})
+            figures[f'one_hop_{executor}_p50_ms'] = summary['p50_ms']
+            figures[f'one_hop_{executor}_p99_ms'] = summary['p99_ms']
+        else:
+            summary['not_available'] = mine[0].get('not_available', 'no figures')
+        details[f'one_hop_{executor}'] = summary
     bare = latency_run('bare', s.chain_seconds, 'events')
     details['bare_chain'] = bare
     for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
@@ -691,6 +721,13 @@ def row4(ctx) -> dict:
     else:
         twin = {'not_available': 'twin nodes (kinematics_node, safety_monitor) not written yet'}
     details['twin_chain'] = twin
+    if not s.quick and 'p99_ms' in twin:
+        # the twin below saturation: its own per-command latency
+        slow = latency_run('twin', s.twin_slow_seconds, 'events', 100.0)
+        details['twin_chain_100hz'] = slow
+        for key in ('p50_ms', 'p99_ms', 'lost'):
+            if key in slow:
+                figures[f'twin_at_100hz_{key}'] = slow[key]
     if 'p99_ms' in twin:
         for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
             figures[f'twin_{key}'] = twin[key]
