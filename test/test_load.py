@@ -1,0 +1,236 @@
+"""Load: a 1 kHz command stream with zero loss, and a 10 kHz flood.
+
+Real processes over DDS: kinematics_node, safety_monitor, a streamer process that publishes
+pose_command at a fixed rate (a slow loop of safe poses, test/reliability_helpers.py), a
+recorder process of approved_setpoints, and this test's probe on /diagnostics. The RSS of both
+nodes is sampled with psutil during the run.
+
+- 1 kHz (CI 5 s, CDPM_TWIN_LONG=1: 60 s): every command is checked and approved (the stream
+  is safe and continuous): zero loss end to end, in order; nothing dropped on /diagnostics;
+  /diagnostics at least once a second; RSS bounded.
+- 10 kHz flood (CI 2 s, long: 10 s), more than the twin can check: both nodes stay responsive
+  (/diagnostics from each at least once a second throughout), RSS bounded, what is dropped is
+  counted and reported on /diagnostics (received + dropped = sent, checked + unchecked =
+  forwarded), and nothing unchecked is forwarded: every approved_setpoints message is for a
+  command that was sent, safe per check_poses, with the IK positions, in command order.
+No timing assertion beyond these liveness bounds.
+"""
+import os
+import time
+
+import numpy as np
+import psutil
+import pytest
+
+from reliability_helpers import (KINEMATICS_STATUS, LONG, MONITOR_STATUS, REPO_ROOT,
+                                 LightProbe, approved_rows, diagnostics_gaps, module_domain,
+                                 read_jsonl, read_log, spawn_approved_recorder,
+                                 spawn_kinematics, spawn_monitor, spawn_streamer, stamp_key,
+                                 stop, stream_index, stream_pose, stream_stamp, values,
+                                 verify_approved, wait_ready, wait_until)
+
+pytestmark = pytest.mark.ros
+# Open defects (the nodes/ files are being changed by a colleague; fixed after that): at 1 kHz
+# the kinematics node forwards ~40 % and the monitor checks ~30 % of the commands (check_poses
+# per command in both), and lost commands are counted nowhere.
+KNOWN_DEFECT = pytest.mark.xfail(strict=True, reason='defect: 1 kHz not sustained, drops not '
+                                 'counted (kinematics_node / safety_monitor)')
+DOMAIN_ID = module_domain(1)
+PARAMS = os.path.join(REPO_ROOT, 'params')
+LIVENESS_S = 1.0          # /diagnostics at least this often, from each node
+RSS_GROWTH_MAX = 150 * 2**20
+
+
+class Twin:
+    def __init__(self, folder):
+        self.folder = str(folder)
+        self.kinematics = spawn_kinematics(os.path.join(PARAMS, 'kinematics_node.yaml'),
+                                           os.path.join(self.folder, 'kinematics.log'),
+                                           DOMAIN_ID)
+        self.monitor = spawn_monitor(os.path.join(PARAMS, 'safety_monitor.yaml'),
+                                     os.path.join(self.folder, 'monitor.log'), DOMAIN_ID)
+        self.approved_path = os.path.join(self.folder, 'approved.jsonl')
+        self.recorder = spawn_approved_recorder(self.approved_path,
+                                                os.path.join(self.folder, 'recorder.log'),
+                                                DOMAIN_ID)
+        self.probe = LightProbe(f'load_probe_{os.getpid()}', DOMAIN_ID, verdicts=False)
+        self.runs = 0
+        self.next_k = 0
+
+    def start(self):
+        wait_until(lambda: self.probe.pose_pub.get_subscription_count() >= 2
+                   and self.probe.node.count_publishers('approved_setpoints') >= 1,
+                   30.0, what='discovery')
+        wait_ready(self.approved_path, 30.0)
+        self.probe.wait_status(MONITOR_STATUS + 'verdicts', timeout=10.0)
+        self.probe.wait_status(KINEMATICS_STATUS, timeout=10.0)
+        return self
+
+    def assert_alive(self):
+        for proc in (self.kinematics, self.monitor, self.recorder):
+            if proc.poll() is not None:
+                raise AssertionError(f'{proc.args} exited with {proc.returncode}:\n'
+                                     f'{read_log(proc)[-4000:]}')
+
+    def counters(self, since):
+        monitor = {**values(self.probe.wait_status(MONITOR_STATUS + 'verdicts', since=since)),
+                   **values(self.probe.wait_status(MONITOR_STATUS + 'command stream',
+                                                   since=since))}
+        kinematics = values(self.probe.wait_status(KINEMATICS_STATUS, since=since))
+        return ({k: int(v) for k, v in monitor.items() if v.lstrip('-').isdigit()},
+                {k: int(v) for k, v in kinematics.items() if v.lstrip('-').isdigit()})
+
+    def run(self, rate_hz, duration_s):
+        """Stream for duration_s at rate_hz; returns the figures of the run."""
+        self.runs += 1
+        code = 100 + self.runs
+        start_k = self.next_k
+        out = os.path.join(self.folder, f'stream_{self.runs}.jsonl')
+        m0, k0 = self.counters(time.monotonic())
+        rss = {'kinematics': [], 'monitor': []}
+        procs = {'kinematics': psutil.Process(self.kinematics.pid),
+                 'monitor': psutil.Process(self.monitor.pid)}
+        streamer = spawn_streamer(out, os.path.join(self.folder, f'streamer_{self.runs}.log'),
+                                  rate_hz, duration_s, code, DOMAIN_ID, start_k=start_k,
+                                  wait_subscribers=2)
+        try:
+            wait_until(lambda: any(r.get('start') for r in read_jsonl(out)), 30.0,
+                       what='the stream to start')
+            t_start = time.monotonic()
+            while streamer.poll() is None:
+                for name, proc in procs.items():
+                    rss[name].append(proc.memory_info().rss)
+                self.assert_alive()
+                time.sleep(0.25)
+                if time.monotonic() - t_start > duration_s + 60:
+                    raise AssertionError('the streamer did not finish')
+            t_end = time.monotonic()
+        finally:
+            stop(streamer)
+        summary = [r for r in read_jsonl(out) if r.get('done')][-1]
+        sent = summary['sent']
+        self.next_k = summary['last_k'] + 1
+        # let the twin work off its queues, then read the counters
+        time.sleep(1.5)
+        m1, k1 = self.counters(time.monotonic())
+        rows = [r for r in approved_rows(self.approved_path)
+                if stream_index(r['stamp'])[1] == code]
+        monitor_times = [t for t, _ in self.probe.statuses(MONITOR_STATUS + 'verdicts',
+                                                           t_start)]
+        kinematics_times = [t for t, _ in self.probe.statuses(KINEMATICS_STATUS, t_start)]
+        delta_m = {k: m1.get(k, 0) - m0.get(k, 0) for k in m1}
+        delta_k = {k: k1.get(k, 0) - k0.get(k, 0) for k in k1}
+        return {'code': code, 'start_k': start_k, 'sent': sent, 'summary': summary,
+                'rows': rows, 'monitor': delta_m, 'kinematics': delta_k,
+                'rss': {n: (v[0], max(v), v[-1]) for n, v in rss.items() if v},
+                'gap_monitor_s': diagnostics_gaps(monitor_times, t_start, t_end),
+                'gap_kinematics_s': diagnostics_gaps(kinematics_times, t_start, t_end)}
+
+    def close(self):
+        self.probe.close()
+        for proc in (self.kinematics, self.monitor, self.recorder):
+            stop(proc)
+
+
+@pytest.fixture(scope='module')
+def twin(tmp_path_factory):
+    system = Twin(tmp_path_factory.mktemp('load'))
+    try:
+        yield system.start()
+    finally:
+        system.close()
+
+
+def commanded(run):
+    ks = np.arange(run['start_k'], run['start_k'] + run['sent'])
+    poses = stream_pose(ks)
+    return {stamp_key(stream_stamp(int(k), run['code'])): p for k, p in zip(ks, poses)}
+
+
+def check_forwarded(run):
+    """Nothing unchecked or unknown: each approval is a sent, safe command, once, in order."""
+    rows = run['rows']
+    problems = verify_approved(rows, commanded(run))
+    ks = [stream_index(r['stamp'])[0] for r in rows]
+    assert problems == [], problems[:10]
+    assert len(set(ks)) == len(ks), 'a command was approved twice'
+    assert ks == sorted(ks), 'approvals out of command order'
+    return ks
+
+
+def report(name, run):
+    figures = {k: run[k] for k in ('sent', 'gap_monitor_s', 'gap_kinematics_s')}
+    figures['approved'] = len(run['rows'])
+    figures['rate_hz'] = round(run['summary'].get('rate_hz', 0.0), 1)
+    figures['rss_mib'] = {n: [round(x / 2**20, 1) for x in v] for n, v in run['rss'].items()}
+    figures['monitor'] = run['monitor']
+    figures['kinematics'] = run['kinematics']
+    print(f'{name}:', figures)
+
+
+def assert_bounded(run):
+    for name, (first, peak, _) in run['rss'].items():
+        assert peak - first <= RSS_GROWTH_MAX, f'{name} RSS grew {first} -> {peak}'
+    assert run['gap_monitor_s'] <= LIVENESS_S, run['gap_monitor_s']
+    assert run['gap_kinematics_s'] <= LIVENESS_S, run['gap_kinematics_s']
+
+
+def one_khz(twin, duration_s):
+    run = twin.run(1000.0, duration_s)
+    report(f'1 kHz for {duration_s} s', run)
+    sent = run['sent']
+    assert sent == int(1000 * duration_s) + 1
+    # the streamer really ran at 1 kHz (otherwise this test tests nothing)
+    assert run['summary']['elapsed_s'] <= duration_s * 1.1 + 0.5
+    ks = check_forwarded(run)
+    # zero loss: every command was received, checked, approved and delivered
+    assert run['kinematics'].get('received', run['kinematics'].get('forwarded')) == sent
+    assert run['kinematics'].get('forwarded') == sent
+    assert run['monitor'].get('checked') == sent
+    assert run['monitor'].get('approved') == sent
+    assert ks == list(range(run['start_k'], run['start_k'] + sent))
+    for key in ('dropped_overload',):
+        assert run['kinematics'].get(key, 0) == 0
+    assert run['monitor'].get('unchecked_overload', 0) == 0
+    assert_bounded(run)
+
+
+@KNOWN_DEFECT
+def test_1khz_stream_has_zero_loss(twin):
+    one_khz(twin, 5.0)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LONG, reason='long run: set CDPM_TWIN_LONG=1')
+def test_1khz_stream_for_a_minute_has_zero_loss(twin):
+    one_khz(twin, 60.0)
+
+
+def flood(twin, duration_s):
+    run = twin.run(10_000.0, duration_s)
+    report(f'10 kHz flood for {duration_s} s', run)
+    sent = run['sent']
+    assert run['summary'].get('rate_hz', 0) >= 5000, 'the flood was not a flood'
+    check_forwarded(run)
+    kin, mon = run['kinematics'], run['monitor']
+    # what was not handled is counted and reported: nothing vanishes silently
+    assert kin['received'] + kin['dropped_overload'] == sent, kin
+    assert kin['forwarded'] == kin['received']
+    assert mon['checked'] + mon['unchecked_overload'] == kin['forwarded'], (mon, kin)
+    assert mon['approved'] == len(run['rows'])
+    assert_bounded(run)
+    # and the twin goes on working: a 1 kHz stream right after is lossless again
+    return run
+
+
+@KNOWN_DEFECT
+def test_10khz_flood_stays_responsive_and_counts_drops(twin):
+    flood(twin, 2.0)
+    one_khz(twin, 1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not LONG, reason='long run: set CDPM_TWIN_LONG=1')
+def test_10khz_flood_for_10_s(twin):
+    flood(twin, 10.0)
+    one_khz(twin, 2.0)
