@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
-from hypothesis import HealthCheck, assume, given, settings, strategies as st
+from hypothesis import HealthCheck, Phase, assume, given, settings, strategies as st
 from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
@@ -446,7 +446,8 @@ def joint_states(draw):
 @pytest.mark.xfail(strict=True, reason='defect (open until the nodes/ files are free): '
                    'MalformedCommand reasons quote client strings raw - a newline forges a '
                    'log line, a long name floods the verdict')
-@settings(max_examples=300 * SCALE, **SETTINGS)
+# no shrinking while the defect is open (a failing example takes ~20 s to shrink)
+@settings(max_examples=300 * SCALE, phases=(Phase.explicit, Phase.generate), **SETTINGS)
 @given(msg=joint_states())
 def test_joint_state_validation_never_fails_otherwise(msg):
     try:
@@ -466,7 +467,7 @@ def test_joint_state_validation_never_fails_otherwise(msg):
 @pytest.mark.xfail(strict=True, reason='defect (open until the nodes/ files are free): '
                    'MalformedCommand reasons quote client strings raw - a newline forges a '
                    'log line, a long name floods the verdict')
-@settings(max_examples=200 * SCALE, **SETTINGS)
+@settings(max_examples=200 * SCALE, phases=(Phase.explicit, Phase.generate), **SETTINGS)
 @given(position=st.lists(values_, min_size=3, max_size=3),
        q=st.lists(st.one_of(st.floats(-1.5, 1.5), values_), min_size=4, max_size=4),
        frame=st.one_of(st.just('world'), st.text(max_size=5), long_text), sec=int32,
