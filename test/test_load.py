@@ -33,7 +33,8 @@ pytestmark = pytest.mark.ros
 # Open defects (the nodes/ files are being changed by a colleague; fixed after that): at 1 kHz
 # the kinematics node forwards ~40 % and the monitor checks ~30 % of the commands (check_poses
 # per command in both), and lost commands are counted nowhere.
-KNOWN_DEFECT = pytest.mark.xfail(strict=True, reason='defect: 1 kHz not sustained, drops not '
+# Not strict: a colleague's faster nodes may make the 1 kHz test pass first (XPASS is shown).
+KNOWN_DEFECT = pytest.mark.xfail(strict=False, reason='defect: 1 kHz not sustained, drops not '
                                  'counted (kinematics_node / safety_monitor)')
 DOMAIN_ID = module_domain(1)
 PARAMS = os.path.join(REPO_ROOT, 'params')
