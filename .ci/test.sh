@@ -6,4 +6,5 @@ cd "$(dirname "$0")/.."
 bash .ci/venv.sh
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST   # DESIGN.md section 3: discover on this machine only
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
+.venv/bin/python -m cdpm_twin.tools.warm_up   # numba kernels into the on-disk cache
 exec .venv/bin/python -m pytest "$@"

@@ -97,10 +97,21 @@ def test_trajectory_d_first_veto_at_step_28(twin):
         assert pair in v28.message
         assert float(values[f'reason_1.pairs.{pair}']) < 0
     assert values['stamp'] == '28.000000004' and values['criteria'] == 'collision'
-    # the monitor agrees with the model step by step
-    report = check_poses(MANIP, poses_of('d'), load_thresholds(params_path('safety_monitor.yaml')))
-    assert [k for k, v in verdicts.items() if v.level == v.OK] == \
-        [k + 1 for k in np.flatnonzero(report.safe)]
+    # the monitor agrees with the model step by step: poses 1-27 approved; 28-92 collide;
+    # 93-101 are collision-free again only because cables 1/5 and 4/8 passed through each other
+    # (the thesis's tunnelling): the motion from the last approved pose 27 to them is vetoed
+    poses = poses_of('d')
+    thresholds = load_thresholds(params_path('safety_monitor.yaml'))
+    report = check_poses(MANIP, poses, thresholds)
+    assert [k for k, v in verdicts.items() if v.level == v.OK] == list(range(1, 28))
+    tunnelled = [k + 1 for k in np.flatnonzero(report.safe) if k + 1 > 28]
+    assert tunnelled == list(range(93, 102))
+    for step in tunnelled:
+        assert verdicts[step].message.startswith('veto: motion vetoed: collision'), \
+            verdicts[step].message
+        # independent of the motion check: dense samples of the straight line from pose 27
+        line = poses[26] + np.linspace(0, 1, 2001)[:, None] * (poses[step - 1] - poses[26])
+        assert check_poses(MANIP, line, thresholds).collision.any()
     assert all(v.message == 'approved' for v in verdicts.values() if v.level == v.OK)
     check_recorded(twin, CODES['d'], [k for k, v in verdicts.items() if v.level == v.OK])
     # clearances of every checked command, labelled and equal to the model's
@@ -163,8 +174,10 @@ def test_trajectory_a_burst_all_approved(twin):
         'cdpm_twin/safety_monitor: verdicts', lambda s: True, timeout=3.0, since=since))
     thresholds = load_thresholds(params_path('safety_monitor.yaml'))
     unsafe = sum(int(np.sum(~check_poses(MANIP, poses_of(n), thresholds).safe)) for n in 'db')
-    assert int(counts['vetoed']) == unsafe == 65 + 76
-    assert int(counts['approved']) >= 101 + 201 + 201 - unsafe   # plus the warm-up(s)
+    assert unsafe == 65 + 76
+    # d's 9 tunnelled poses (93-101) are vetoed too, for the motion from pose 27
+    assert int(counts['vetoed']) == unsafe + 9
+    assert int(counts['approved']) >= 101 + 201 + 201 - unsafe - 9   # plus the warm-up(s)
     assert int(counts['rejected']) == 0
     print(f'\nburst of {len(poses)} commands: sent in {sent - start:.3f} s, all checked after '
           f'{done - start:.3f} s ({len(poses) / (done - start):.0f} commands/s); monitor check '

@@ -39,7 +39,8 @@ from sensor_msgs.msg import JointState
 from ..model.kinematics import actuator_rates
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.redundancy import resolve_stroke
-from ..model.safety import check_poses, load_thresholds
+from ..model.fast_check import FastChecker
+from ..model.safety import load_thresholds
 from .messages import (MalformedCommand, PoseCommand, parse_pose_joint_state,
                        parse_pose_stamped, pose_message, setpoint_message)
 
@@ -132,6 +133,9 @@ class KinematicsNode(Node):
                 safety_file or package_share_path('params', 'safety_monitor.yaml'))
         except (OSError, ValueError) as error:
             raise StartupError(f"parameter 'safety_params_file': {error}") from None
+        # the candidates' figures (lengths, tensions, zeta_9) with the compiled check: ~10 us
+        self._fast = FastChecker(self._manipulator, self._thresholds)
+        self._fast.check(np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0]))   # compile / load cache
         known = {'manipulator_file', 'frame_id', 'default_stroke_m', 'diagnostics_period_s',
                  'stroke_resolution', 'max_stroke_step_m', 'safety_params_file', 'use_sim_time'}
         # rclpy ignores overrides it was not asked to declare: a typo would go unnoticed.
@@ -181,7 +185,7 @@ class KinematicsNode(Node):
         self._pose_pub.publish(pose_message(command))
         self._forwarded += 1
         try:
-            report = check_poses(self._manipulator, command.pose)
+            report = self._fast.check(command.pose)
             rates = (None if command.pose_rate is None else
                      actuator_rates(self._manipulator, command.pose, command.pose_rate))
             efforts = np.append(report.tensions_n, report.prismatic_force_n)

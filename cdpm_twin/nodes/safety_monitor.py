@@ -1,9 +1,11 @@
 """The safety monitor: the only publisher of `approved_setpoints`.
 
 For every `pose_to_check` (sensor_msgs/JointState, the 7-DOF pose the kinematics node resolved)
-it validates the message again (it trusts no input), runs the one safety check of the model
-(`cdpm_twin.model.safety.check_poses`: limits, self-collision, Jacobian and force-closure
-singularity, wrench feasibility) and then
+it validates the message again (it trusts no input), runs the safety check of a command
+(`cdpm_twin.model.command_check.CommandChecker`: the pose itself against limits,
+self-collision, Jacobian and force-closure singularity and wrench feasibility — the figures of
+`check_poses`, compiled — and the motion to it from the last approved pose, so that nothing
+passes through a collision or a singularity between two commands) and then
 - on pass: publishes `approved_setpoints`, computed here from the checked pose (it never
   forwards the kinematics node's candidates), and a verdict OK 'approved';
 - on failure: publishes nothing on `approved_setpoints` (the last approved setpoints stand) and
@@ -45,9 +47,10 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from ..model.collision import collision_model
+from ..model.command_check import CommandChecker, CommandVerdict
 from ..model.kinematics import actuator_rates
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
-from ..model.safety import SafetyReport, check_poses, thresholds_from_parameters
+from ..model.safety import thresholds_from_parameters
 from .markers import safety_markers
 from .messages import (MalformedCommand, parse_pose_joint_state, parse_pose_stamped,
                        setpoint_message, stamp_text)
@@ -108,15 +111,15 @@ def key_values(values: dict) -> list[KeyValue]:
                      (repr(v) if isinstance(v, float) else str(v))) for k, v in values.items()]
 
 
-def check_figures(report: SafetyReport) -> dict:
-    """The key figures of a single-pose report, for verdicts and /diagnostics."""
-    eps = report.clearances.clearance_m
+def check_figures(verdict: CommandVerdict) -> dict:
+    """The key figures of a command's end pose, for verdicts and /diagnostics."""
+    eps = verdict.clearance_m
     worst = int(np.argmin(eps))
     return {'min_clearance_m': float(eps[worst]),
-            'min_clearance_pair': collision_model(report.manipulator).pair_names[worst],
-            'sigma_min': float(report.sigma_min),
-            'condition_number': float(report.condition_number),
-            'force_closure_margin': float(report.force_closure_margin)}
+            'min_clearance_pair': collision_model(verdict.manipulator).pair_names[worst],
+            'sigma_min': float(verdict.fast.sigma_min),
+            'condition_number': float(verdict.fast.condition_number),
+            'force_closure_margin': float(verdict.fast.force_closure_margin)}
 
 
 def check_error_reason(error: Exception) -> dict:
@@ -131,7 +134,9 @@ class SafetyMonitor(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._declare_parameters()
         self.add_on_set_parameters_callback(self._refuse_parameter_change)
-        self._last_approved_pose: np.ndarray | None = None   # X (7,) of the last approval
+        self._checker = CommandChecker(self._manipulator, self._thresholds)
+        # compile (or load the numba cache) before subscribing: the first command is not slow
+        self._checker.warm_up()
         self._sequence = 0                                     # verdicts published
         self._last_verdict = ''                                # 'approved', 'veto', 'rejected'
         self._counts = collections.Counter()
@@ -220,12 +225,15 @@ class SafetyMonitor(Node):
                    'monitor with a new parameter file to change them')
 
     # -- the check -----------------------------------------------------------------------------
-    def _check(self, pose: np.ndarray) -> SafetyReport:
-        """The safety check of one command: check_poses on the single pose X (7,).
+    def _check(self, pose: np.ndarray) -> CommandVerdict:
+        """The safety check of one command X (7,): the pose and the motion to it from the last
+        approved pose (`CommandChecker`, which keeps that pose)."""
+        return self._checker.check(pose)
 
-        The place for further criteria on the command (e.g. a motion check against
-        `self._last_approved_pose`)."""
-        return check_poses(self._manipulator, pose, self._thresholds)
+    @property
+    def _last_approved_pose(self) -> np.ndarray | None:
+        """X (7,) of the last approval, or None."""
+        return self._checker.last_approved_pose
 
     def _on_pose_to_check(self, msg: JointState) -> None:
         start = time.perf_counter()
@@ -240,17 +248,18 @@ class SafetyMonitor(Node):
         report, reasons, approved = None, [], None
         try:
             report = self._check(command.pose)
-            reasons = report.reasons()
             safe = bool(report.safe)
+            reasons = [] if safe else report.reasons()
             if safe:
-                positions = report.actuator_positions
+                fast = report.fast
+                positions = fast.actuator_positions
                 rates = (None if command.pose_rate is None else actuator_rates(
                     self._manipulator, command.pose, command.pose_rate))
-                efforts = np.append(report.tensions_n, report.prismatic_force_n)
+                efforts = np.append(fast.tensions_n, fast.prismatic_force_n)
                 # fail safe: an approval rests on finite figures only (a NaN clearance
                 # compares as 'no collision')
-                finite = [positions, efforts, report.clearances.clearance_m, report.sigma_min,
-                          report.force_closure_margin] + ([] if rates is None else [rates])
+                finite = [positions, efforts, fast.clearance_m, fast.sigma_min,
+                          fast.force_closure_margin] + ([] if rates is None else [rates])
                 if not all(np.all(np.isfinite(a)) for a in finite):
                     raise ArithmeticError('non-finite figures for a pose found safe')
                 approved = setpoint_message(command.stamp_msg(), self._frame_id, positions,
@@ -262,7 +271,9 @@ class SafetyMonitor(Node):
             reasons = [check_error_reason(ArithmeticError('pose unsafe, no reason given'))]
         if approved is not None:
             self._approved_pub.publish(approved)
-            self._last_approved_pose = command.pose
+        elif report is not None and report.safe:
+            # the figures were not finite after all: the checker must not move on from here
+            self._checker.reset(report.start_pose)
         latency_ms = (time.perf_counter() - start) * 1e3
         self._record_latency(latency_ms)
         verdict = 'approved' if approved is not None else 'vetoed'
@@ -325,20 +336,21 @@ class SafetyMonitor(Node):
             level=level, name=VERDICT_NAME, message=message,
             hardware_id=self._manipulator.name, values=key_values(values)))
 
-    def _publish_clearances(self, stamp, report: SafetyReport) -> None:
+    def _publish_clearances(self, stamp, report: CommandVerdict) -> None:
         msg = JointState()
         msg.header.stamp = stamp
         msg.header.frame_id = self._frame_id
         msg.name = self._pair_names
-        msg.position = report.clearances.clearance_m.tolist()
+        msg.position = report.clearance_m.tolist()
         self._clearances_pub.publish(msg)
 
-    def _maybe_publish_markers(self, stamp, report: SafetyReport) -> None:
+    def _maybe_publish_markers(self, stamp, report: CommandVerdict) -> None:
         now = time.monotonic()
         if self._marker_period_s <= 0 or now - self._last_marker_time < self._marker_period_s:
             return
         self._last_marker_time = now
-        self._marker_pub.publish(safety_markers(report, self._frame_id, stamp,
+        # the numpy report (closest points) is computed here only, at the marker rate
+        self._marker_pub.publish(safety_markers(report.report(), self._frame_id, stamp,
                                                 self._marker_worst_pairs))
 
     def _record_latency(self, latency_ms: float) -> None:
@@ -381,7 +393,8 @@ class SafetyMonitor(Node):
             out += [status(n, level, text, {}) for n in ('collision', 'singularity', 'limits')]
         else:
             thr = self._thresholds
-            colliding = [self._pair_names[k] for k in np.flatnonzero(report.colliding_pairs)]
+            fast = report.fast
+            colliding = report.colliding_pairs
             out.append(status(
                 'collision', error if colliding else ok,
                 'self-collision: ' + ', '.join(colliding) if colliding else 'no self-collision',
@@ -389,8 +402,8 @@ class SafetyMonitor(Node):
                  'min_clearance_pair': last['min_clearance_pair'],
                  'clearance_min_m': thr.clearance_min_m, 'colliding_pairs': len(colliding)}))
             singular = [text for flag, text in (
-                (bool(report.jacobian_singular), 'Jacobian singular'),
-                (bool(report.force_closure_singular), 'force-closure singular')) if flag]
+                (bool(fast.jacobian_singular), 'Jacobian singular'),
+                (bool(fast.force_closure_singular), 'force-closure singular')) if flag]
             out.append(status(
                 'singularity', error if singular else ok,
                 ' and '.join(singular) if singular else 'not singular',
@@ -399,20 +412,21 @@ class SafetyMonitor(Node):
                  'condition_number': last['condition_number'],
                  'force_closure_margin': last['force_closure_margin'],
                  'force_closure_margin_min': thr.force_closure_margin_min}))
-            limits = [r['figures']['limit'] for r in last['reasons']
-                      if r['criterion'] == 'limit']
-            if bool(report.wrench_infeasible):
+            limits = [r['figures'].get('limit') or 'along the motion: '
+                      + ', '.join(r['figures'].get('limits', ()))
+                      for r in last['reasons'] if r['criterion'] == 'limit']
+            if bool(fast.wrench_infeasible):
                 limits.append('tensions')
-            lengths = report.kinematics.cable_lengths_m
+            lengths = report.cable_lengths_m
             out.append(status(
                 'limits', error if limits else ok,
                 'limit: ' + ', '.join(limits) if limits else 'within limits',
-                {'stamp': last['stamp'], 's23_m': float(report.kinematics.stroke_m),
+                {'stamp': last['stamp'], 's23_m': float(report.pose[6]),
                  'cable_length_min_m': float(np.min(lengths)),
                  'cable_length_max_m': float(np.max(lengths)),
-                 'wrench_feasible': bool(report.wrench_feasible),
-                 'tension_max_n': float(np.max(report.tensions_n))
-                 if bool(report.wrench_feasible) else float('nan')}))
+                 'wrench_feasible': bool(fast.wrench_feasible),
+                 'tension_max_n': float(np.max(fast.tensions_n))
+                 if bool(fast.wrench_feasible) else float('nan')}))
         while self._arrivals and now - self._arrivals[0] > RATE_WINDOW_S:
             self._arrivals.popleft()
         age = None if self._last_check_time is None else now - self._last_check_time
@@ -448,13 +462,30 @@ class SafetyMonitor(Node):
             {'others': ', '.join(self._other_publishers)}))
         return out
 
+    def _state_signature(self, now: float) -> tuple:
+        """What the statuses' levels and messages depend on, cheap to compute on every
+        command (building the statuses themselves costs ~0.3 ms)."""
+        last = self._last_check
+        report = last['report'] if last else None
+        if report is None:
+            checked = (last is None,)
+        else:
+            fast = report.fast
+            checked = (tuple(report.colliding_pairs) if fast.collision else (),
+                       bool(fast.jacobian_singular), bool(fast.force_closure_singular),
+                       tuple(r['criterion'] for r in last['reasons']),
+                       bool(fast.wrench_infeasible))
+        age = None if self._last_check_time is None else now - self._last_check_time
+        stale = age is None or age > self._command_timeout_s
+        return checked, stale, self._last_verdict, tuple(self._other_publishers)
+
     def _publish_diagnostics(self, only_on_change: bool = False) -> None:
         now = time.monotonic()
-        statuses = self._statuses(now)
-        signature = tuple((s.name, s.level, s.message) for s in statuses)
+        signature = self._state_signature(now)
         due = now - self._last_diagnostics_time >= self._diagnostics_period_s
         if only_on_change and not due and signature == self._last_signature:
             return
+        statuses = self._statuses(now)
         self._last_signature = signature
         self._last_diagnostics_time = now
         array = DiagnosticArray(status=statuses)

@@ -1,0 +1,133 @@
+"""The safety check of one command, as the safety monitor runs it: the commanded pose itself
+(every criterion of `safety.check_poses`, compiled: `fast_check.FastChecker`) and the motion
+to it from the last approved pose (`motion.MotionChecker`: no tunnelling).
+
+    checker = CommandChecker(manipulator, thresholds)
+    verdict = checker.check(pose)     # safe -> pose becomes the last approved pose
+
+The first command after start-up (no approved pose yet) is checked as a pose only; every
+later one also along the straight-line motion X(t) = (1 - t) X_approved + t X, t in [0, 1],
+with the guarantee of `motion` (safe is proven for limits, collision and both singularities;
+wrench feasibility is checked at the end pose). A vetoed command leaves the last approved
+pose unchanged, so the next command is checked from there. Poses in m and rad (`pose`).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .collision import collision_model
+from .fast_check import FastChecker, FastResult
+from .manipulator import Manipulator
+from .motion import DEFAULT_TOLERANCE, MotionCheck, MotionChecker
+from .pose import as_pose_batch
+from .safety import SafetyReport, SafetyThresholds, check_poses
+
+
+@dataclasses.dataclass(eq=False)
+class CommandVerdict:
+    """The verdict on one command; the figures are those of the commanded (end) pose."""
+
+    pose: np.ndarray                 # (7,) the commanded pose X
+    start_pose: np.ndarray | None    # (7,) the last approved pose it moves from, or None
+    fast: FastResult                 # every figure of the end pose
+    motion: MotionCheck | None       # the motion check (None: first command, or end unsafe)
+    manipulator: Manipulator
+    thresholds: SafetyThresholds
+    _report: SafetyReport | None = None
+
+    @property
+    def safe(self) -> bool:
+        return bool(self.fast.safe) and (self.motion is None or bool(self.motion.safe))
+
+    def report(self) -> SafetyReport:
+        """The numpy `check_poses` report of the end pose (reasons, closest points for the
+        markers); computed on first use (about 1 ms), never on the approval path."""
+        if self._report is None:
+            self._report = check_poses(self.manipulator, self.pose, self.thresholds)
+        return self._report
+
+    def reasons(self) -> list[dict]:
+        """Every failed criterion with its figures (`SafetyReport.reasons`); a motion veto is
+        one reason with `figures.along_motion` true, the t and the pose where it first fails."""
+        if not self.fast.safe:
+            return self.report().reasons()
+        if self.motion is not None and not self.motion.safe:
+            m = self.motion
+            return [{'criterion': m.criterion, 'message': m.message,
+                     'figures': {'along_motion': True, 't': m.first_failure_t,
+                                 'pose': [float(v) for v in m.first_failure_pose],
+                                 'from_pose': [float(v) for v in m.start_pose],
+                                 'pairs': list(m.pairs), 'limits': list(m.limits),
+                                 'located': m.located, 'tolerance': m.tolerance}}]
+        return []
+
+    # figures of the end pose, in the monitor's words
+    @property
+    def actuator_positions(self) -> np.ndarray:
+        return self.fast.actuator_positions
+
+    @property
+    def clearance_m(self) -> np.ndarray:
+        return self.fast.clearance_m
+
+    @property
+    def colliding_pairs(self) -> list[str]:
+        names = collision_model(self.manipulator).pair_names
+        return [names[k] for k in np.flatnonzero(
+            self.fast.clearance_m <= self.thresholds.clearance_min_m)]
+
+    @property
+    def cable_lengths_m(self) -> np.ndarray:
+        return self.fast.actuator_positions[:-1]
+
+
+class CommandChecker:
+    """Checks a stream of commands; keeps the last approved pose. Not thread-safe."""
+
+    def __init__(self, manipulator: Manipulator, thresholds: SafetyThresholds | None = None,
+                 tolerance: float = DEFAULT_TOLERANCE):
+        self.manipulator = manipulator
+        self.thresholds = thresholds or SafetyThresholds()
+        self._fast = FastChecker(manipulator, self.thresholds)
+        self._motion = MotionChecker(manipulator, self.thresholds, tolerance)
+        self._approved: np.ndarray | None = None
+
+    @property
+    def last_approved_pose(self) -> np.ndarray | None:
+        return None if self._approved is None else self._approved.copy()
+
+    def reset(self, pose=None) -> None:
+        """Set (or, with None, forget) the last approved pose without a check — e.g. the pose a
+        restarted monitor knows was approved last."""
+        if pose is None:
+            self._approved = None
+            return
+        pose = as_pose_batch(pose)
+        self._motion.reset(pose)
+        self._approved = pose.copy()
+
+    def warm_up(self) -> None:
+        """Compile (or load from numba's cache) every kernel before the first real command."""
+        pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
+        self._fast.check(pose)
+        probe = MotionChecker(self.manipulator, self.thresholds, start_pose=pose)
+        probe.check(pose + 1e-4)
+
+    def check(self, pose) -> CommandVerdict:
+        """Check the command `pose` (7,); if safe it becomes the last approved pose."""
+        pose = as_pose_batch(pose)
+        if pose.shape != (7,):
+            raise ValueError(f'CommandChecker.check: expected one pose (7,), got {pose.shape}')
+        fast = self._fast.check(pose)
+        start = self.last_approved_pose
+        motion = None
+        if fast.safe and start is not None:
+            motion = self._motion.check(pose, advance=True)
+        verdict = CommandVerdict(pose, start, fast, motion, self.manipulator, self.thresholds)
+        if verdict.safe:
+            if start is None:
+                self._motion.reset(pose)
+            self._approved = pose.copy()
+        return verdict
