@@ -59,6 +59,9 @@ class LiveRun:
     vetoed: dict = dataclasses.field(default_factory=dict)      # step -> message
     rejected: dict = dataclasses.field(default_factory=dict)    # step -> message
     min_clearance: dict = dataclasses.field(default_factory=dict)  # step -> m
+    # by command stamp (ns): approved (position, velocity, effort), verdict (level, message),
+    # clearances (84 values, m)
+    outputs: dict = dataclasses.field(default_factory=dict, repr=False)
 
     def summary(self) -> dict:
         first = min(self.vetoed) if self.vetoed else None
@@ -115,11 +118,12 @@ class Listener:
 
     def _on_approved(self, msg):
         with self.lock:
-            self.approved[stamp_ns(msg.header.stamp)] = list(msg.position)
+            self.approved[stamp_ns(msg.header.stamp)] = (list(msg.position), list(msg.velocity),
+                                                         list(msg.effort))
 
     def _on_clearances(self, msg):
         with self.lock:
-            self.clearances[stamp_ns(msg.header.stamp)] = min(msg.position) if msg.position else None
+            self.clearances[stamp_ns(msg.header.stamp)] = list(msg.position)
 
     def reset(self):
         with self.lock:
@@ -181,8 +185,10 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
                 if verdict is not None and verdict[0] != 0:
                     target = run.rejected if verdict[1].startswith('rejected') else run.vetoed
                     target[step] = verdict[1]
-                if listener.clearances.get(stamp) is not None:
-                    run.min_clearance[step] = listener.clearances[stamp]
+                if listener.clearances.get(stamp):
+                    run.min_clearance[step] = min(listener.clearances[stamp])
+            run.outputs = {'approved': dict(listener.approved), 'verdicts': dict(listener.verdicts),
+                           'clearances': dict(listener.clearances)}
         run.approved_steps.sort()
         return run
     finally:
