@@ -87,7 +87,8 @@ def test_committed_bags_read_back_completely_with_both_readers(name):
     from cdpm_twin.tools.main_job import bag_counts
     bag = package_share_path('bags', f'thesis_{name}')
     counts = bag_counts(bag)
-    meta = read_metadata(bag)['rosbag2_bagfile_information']
+    meta = read_metadata(bag)
+    meta = meta.get('rosbag2_bagfile_information', meta)
     listed = {t['topic_metadata']['name']: t['message_count']
               for t in meta['topics_with_message_count']}
     assert counts['rosbags'] == counts['mcap'] == listed
