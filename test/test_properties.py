@@ -443,9 +443,6 @@ def joint_states(draw):
     return msg
 
 
-@pytest.mark.xfail(strict=True, reason='defect (open until the nodes/ files are free): '
-                   'MalformedCommand reasons quote client strings raw - a newline forges a '
-                   'log line, a long name floods the verdict')
 # no shrinking while the defect is open (a failing example takes ~20 s to shrink)
 @settings(max_examples=300 * SCALE, phases=(Phase.explicit, Phase.generate), **SETTINGS)
 @given(msg=joint_states())
@@ -464,9 +461,6 @@ def test_joint_state_validation_never_fails_otherwise(msg):
     assert command.stamp == (msg.header.stamp.sec, msg.header.stamp.nanosec)
 
 
-@pytest.mark.xfail(strict=True, reason='defect (open until the nodes/ files are free): '
-                   'MalformedCommand reasons quote client strings raw - a newline forges a '
-                   'log line, a long name floods the verdict')
 @settings(max_examples=200 * SCALE, phases=(Phase.explicit, Phase.generate), **SETTINGS)
 @given(position=st.lists(values_, min_size=3, max_size=3),
        q=st.lists(st.one_of(st.floats(-1.5, 1.5), values_), min_size=4, max_size=4),

@@ -77,10 +77,11 @@ def actuator_names(cable_count: int) -> tuple[str, ...]:
 
 def _check_header(header, frame_id: str) -> tuple[int, int]:
     if not header.frame_id:
-        raise MalformedCommand(f"header.frame_id is empty (expected '{frame_id}')")
+        raise MalformedCommand(f'header.frame_id is empty (expected {frame_id!r})')
     if header.frame_id != frame_id:
         raise MalformedCommand(
-            f"header.frame_id '{header.frame_id}' is not the configured frame '{frame_id}'")
+            f'header.frame_id {client_text(header.frame_id)} is not the configured frame '
+            f'{frame_id!r}')
     if header.stamp.nanosec >= NANOSECONDS_PER_SECOND:
         raise MalformedCommand(
             f'header.stamp.nanosec {header.stamp.nanosec} is not below 1e9')
@@ -92,11 +93,37 @@ def _first_non_finite(values: np.ndarray, labels: Sequence[str], field: str) -> 
     if bad.size:
         k = int(bad[0])
         raise MalformedCommand(
-            f"{field} of '{labels[k]}' is {float(values[k])!r} (must be finite)")
+            f'{field} of {client_text(labels[k])} is {float(values[k])!r} (must be finite)')
+
+
+# A reason quotes what the client sent, and must stay one short line whatever that was: a
+# newline in a frame id would forge a log line, a 3000-character name would flood the verdict.
+CLIENT_TEXT_MAX_CHARS = 40   # one quoted client string, quotes and escapes included
+CLIENT_NAMES_MAX = 4         # names listed in one reason; the rest are counted
+
+
+def client_text(text: str, limit: int = CLIENT_TEXT_MAX_CHARS) -> str:
+    """`text` quoted and escaped as by repr() (control and non-printable characters become
+    escapes, so the result is one line), cut to at most `limit` characters: a longer text is
+    cut at a character boundary and marked with '...' after the closing quote.
+
+    repr() quotes with single quotes unless the text holds one, so a plain name reads 'x'.
+    """
+    quoted = repr(str(text))
+    if len(quoted) <= limit:
+        return quoted
+    cut = str(text)[:limit]
+    while cut and len(repr(cut)) > limit - 3:
+        cut = cut[:-1]
+    return repr(cut) + '...'
 
 
 def _quoted(names) -> str:
-    return ', '.join(f"'{n}'" for n in names)
+    names = list(names)
+    shown = ', '.join(client_text(n) for n in names[:CLIENT_NAMES_MAX])
+    if len(names) > CLIENT_NAMES_MAX:
+        shown += f' and {len(names) - CLIENT_NAMES_MAX} more'
+    return shown
 
 
 def parse_pose_joint_state(msg: JointState, frame_id: str) -> PoseCommand:
