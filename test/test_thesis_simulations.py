@@ -50,3 +50,13 @@ def test_d_first_collision_at_step_28_between_1_5_and_4_8(results):
     assert d['first_collision_pose'][3] == pytest.approx(0.10603, abs=5e-6)
     assert d['first_collision_pose'][3] == pytest.approx(27 / 100 * math.pi / 8, abs=1e-12)
     assert sorted(d['first_collision_pairs']) == ['cable_1/cable_5', 'cable_4/cable_8']
+
+
+def test_first_contact_along_the_path_lies_between_the_thesis_steps(results):
+    # the thesis samples the rotation every pi/800 rad; the contact itself comes earlier
+    d, c = results['d']['first_contact'], results['c']['first_contact']
+    assert (d['step'], d['next_step']) == (27, 28) and (c['step'], c['next_step']) == (70, 71)
+    assert 26 / 100 * math.pi / 8 < d['pose'][3] < 27 / 100 * math.pi / 8
+    assert 69 / 100 * math.pi / 8 < c['pose'][3] < 70 / 100 * math.pi / 8
+    assert sorted(d['pairs']) == ['cable_1/cable_5', 'cable_4/cable_8']
+    assert results['a']['first_contact']['step'] is None

@@ -113,6 +113,12 @@ def summary_text(summary: dict) -> str:
         lines.append(f"first self-collision at step {summary['first_collision_step']} "
                      f"(phi_x = {summary['first_collision_pose'][3]:.5f} rad): "
                      + ', '.join(summary['first_collision_pairs']))
+    contact = summary.get('first_contact') or {}
+    if contact.get('step') is not None:
+        lines.append(f"first contact along the path: between steps {contact['step']} and "
+                     f"{contact['next_step']} at t = {contact['t']:.9f}, pose "
+                     + ', '.join(f'{v:.9g}' for v in contact['pose'])
+                     + f" ({', '.join(contact['pairs'])})")
     lines += [f"collision steps: {ranges(summary['collision_steps'])}",
               f"force-closure singular steps: {ranges(summary['force_closure_singular_steps'])}",
               f"Jacobian singular steps: {ranges(summary['jacobian_singular_steps'])}",
@@ -131,6 +137,10 @@ def write_outputs(sim: Simulation, out_dir: str, plots: bool = True,
     Returns the summary with the paths written under `files`."""
     os.makedirs(out_dir, exist_ok=True)
     summary = sim.summary()
+    # the exact first contact along the path, between poses too (motion check, to 1e-6)
+    from ..model.motion import first_contact_summary
+    summary['first_contact'] = first_contact_summary(sim.report.manipulator, sim.poses,
+                                                     sim.report.thresholds)
     files = {'steps_csv': os.path.join(out_dir, 'steps.csv'),
              'summary_json': os.path.join(out_dir, 'summary.json'),
              'summary_txt': os.path.join(out_dir, 'summary.txt')}
