@@ -34,6 +34,8 @@ import sys
 import threading
 import time
 
+from live_helpers import read_jsonl, wait_until  # noqa: E402 - shared with the live tests
+
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TEST_DIR = os.path.dirname(os.path.abspath(__file__))
 for _path in (REPO_ROOT, TEST_DIR):
@@ -170,31 +172,6 @@ def read_log(proc) -> str:
             return stream.read()
     except OSError:
         return ''
-
-
-def read_jsonl(path: str) -> list[dict]:
-    if not os.path.exists(path):
-        return []
-    with open(path, encoding='utf-8') as stream:
-        lines = stream.read().splitlines()
-    out = []
-    for line in lines:
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            pass   # a line being written
-    return out
-
-
-def wait_until(predicate, timeout: float, period: float = 0.02, what: str = 'condition'):
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
-        time.sleep(period)
 
 
 def approved_rows(path: str, topic: str | None = None) -> list[dict]:
