@@ -12,3 +12,5 @@ safety_monitor:
     diagnostics_period_s: 0.5       # /diagnostics at least this often [s], in [0.05, 1]
     marker_period_s: 0.1            # markers at most this often [s]; 0 disables them
     marker_worst_pairs: 3           # closest-distance segments drawn for this many worst pairs, in [0, 84]
+    state_file: ""                  # last approved pose kept here across restarts; empty: none (msg_docs/safety_monitor.md)
+    # initial_pose: [5.0, 5.0, 4.2, 0.0, 0.0, 0.0, 3.0]  # start pose X when there is no valid state file (default: none)

@@ -20,6 +20,11 @@ message): collision, singularity, limits (of the last checked command), command 
 stale after command_timeout_s), check latency, verdict counts, and whether another node
 publishes on approved_setpoints.
 
+The last approved pose survives a restart when `state_file` is set: the file is replaced
+atomically with the pose of each approval before the approval is published, and read at
+start-up; a state file that is set but missing or invalid (and no `initial_pose`) vetoes every
+command (msg_docs/safety_monitor.md).
+
 Thresholds and every other parameter are read-only: set at start-up from the parameter file,
 refused at run time. A bad parameter file stops start-up with one line naming the key and exit
 code 2. Topics, QoS and parameters: msg_docs/topics.md, msg_docs/safety_monitor.md.
@@ -29,7 +34,11 @@ Run:
 from __future__ import annotations
 
 import collections
+import ctypes
+import errno
+import json
 import math
+import os
 import sys
 import time
 
@@ -42,6 +51,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
@@ -87,8 +97,13 @@ PARAMETERS = {
     'marker_period_s': (0.1, 'Markers at most this often [s]; 0 disables them', (0.0, 60.0)),
     'marker_worst_pairs': (3, 'Closest-distance segments drawn for this many worst pairs',
                            (0, 84)),
+    'state_file': ('', 'Last approved pose kept here (replaced atomically before each '
+                   'approval) and read at start-up; empty: no persistence', None),
+    'initial_pose': (Parameter.Type.DOUBLE_ARRAY, 'Start pose X (7 numbers) when there is no '
+                     'state file (or it is missing or invalid); default empty: none', None),
 }
 RATE_WINDOW_S = 1.0
+STATE_FORMAT = 'cdpm_twin/safety_monitor state 1'
 
 
 class StartupError(Exception):
@@ -122,9 +137,102 @@ def check_figures(verdict: CommandVerdict) -> dict:
             'force_closure_margin': float(verdict.fast.force_closure_margin)}
 
 
+class StateWriteError(Exception):
+    """The state file could not be replaced: the command is not approved."""
+
+
 def check_error_reason(error: Exception) -> dict:
-    return {'criterion': 'check_error', 'message': f'safety check failed: {error}',
+    message = (str(error) if isinstance(error, StateWriteError)
+               else f'safety check failed: {error}')
+    return {'criterion': 'check_error', 'message': message,
             'figures': {'error': type(error).__name__}}
+
+
+class StateFileError(Exception):
+    """A state file that is missing or does not hold a valid last approved pose."""
+
+
+def read_state_file(path: str, manipulator_name: str) -> tuple[np.ndarray, str]:
+    """(X (7,), stamp text) of the last approval kept in `path`; StateFileError (its message
+    says what is wrong: 'missing', 'unreadable: ...', 'invalid: ...') otherwise."""
+    try:
+        with open(path, encoding='utf-8') as handle:
+            text = handle.read()
+    except FileNotFoundError:
+        raise StateFileError('missing') from None
+    except OSError as error:
+        raise StateFileError(f'unreadable: {error.strerror or error}') from None
+    try:
+        state = json.loads(text)
+    except ValueError as error:
+        raise StateFileError(f'invalid: not JSON ({error})') from None
+    if not isinstance(state, dict):
+        raise StateFileError('invalid: not a JSON object')
+    if state.get('manipulator') != manipulator_name:
+        raise StateFileError(f"invalid: for the manipulator {state.get('manipulator')!r}, "
+                             f'not {manipulator_name!r}')
+    pose = state.get('pose')
+    if (not isinstance(pose, list) or len(pose) != 7
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pose)
+            or not all(math.isfinite(v) for v in pose)):
+        raise StateFileError('invalid: pose is not 7 finite numbers')
+    return np.array(pose, dtype=float), str(state.get('stamp', ''))
+
+
+class AtomicStateWriter:
+    """Replaces a small file atomically: a reader (or a restarted monitor) finds the old or the
+    new content, never a mix or nothing, whenever the writer is killed. No fsync (a SIGKILL
+    loses nothing written; a power loss may: then the file is invalid or old).
+
+    The new content goes to '<path>.tmp', which then takes the place of `path`. On Linux the two
+    names are swapped with renameat2(RENAME_EXCHANGE) and the old content unlinked: on ext4,
+    os.replace over an existing file starts the write-back of the new file (auto_da_alloc),
+    which costs 0.2-0.4 ms per command here, the exchange ~20 us. Where the exchange is not
+    available (another OS or file system), os.replace.
+    """
+
+    _RENAME_EXCHANGE = 2
+    _AT_FDCWD = -100
+
+    def __init__(self, path: str):
+        self.path = path
+        self.tmp_path = path + '.tmp'
+        self._path_b = os.fsencode(path)
+        self._tmp_b = os.fsencode(self.tmp_path)
+        try:
+            self._renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+        except (AttributeError, OSError):
+            self._renameat2 = None
+        self._remove_tmp()        # a leftover of a writer killed mid-write
+
+    def _remove_tmp(self) -> None:
+        try:
+            os.unlink(self.tmp_path)
+        except FileNotFoundError:
+            pass
+
+    def write(self, data: bytes) -> None:
+        fd = os.open(self.tmp_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+        finally:
+            os.close(fd)
+        if self._renameat2 is not None:
+            if self._renameat2(self._AT_FDCWD, self._tmp_b, self._AT_FDCWD, self._path_b,
+                               self._RENAME_EXCHANGE) == 0:
+                try:
+                    os.unlink(self.tmp_path)   # the old content, now under the temporary name
+                except OSError:
+                    pass   # the new content is in place; the next write truncates it
+                return
+            code = ctypes.get_errno()
+            if code in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.EXDEV):
+                self._renameat2 = None   # not supported here: os.replace from now on
+            elif code != errno.ENOENT:   # ENOENT: no file yet, os.replace creates it
+                raise OSError(code, os.strerror(code), self.path)
+        os.replace(self.tmp_path, self.path)
 
 
 class SafetyMonitor(Node):
@@ -137,6 +245,14 @@ class SafetyMonitor(Node):
         self._checker = CommandChecker(self._manipulator, self._thresholds)
         # compile (or load the numba cache) before subscribing: the first command is not slow
         self._checker.warm_up()
+        self._start_pose_problem: str | None = None    # set: every command is vetoed
+        self._start_pose_source = 'none'
+        self._start_pose_stamp = ''
+        self._state_writer = AtomicStateWriter(self._state_file) if self._state_file else None
+        self._state_writes = 0
+        self._state_write_sum_us = 0.0
+        self._state_write_max_us = 0.0
+        self._init_start_pose()
         self._sequence = 0                                     # verdicts published
         self._last_verdict = ''                                # 'approved', 'veto', 'rejected'
         self._counts = collections.Counter()
@@ -189,7 +305,7 @@ class SafetyMonitor(Node):
                                        f'number, got the integer {given} (write {given}.0)')
                 descriptor.floating_point_range = [FloatingPointRange(
                     from_value=bounds[0], to_value=bounds[1], step=0.0)]
-            elif isinstance(default, int):
+            elif isinstance(default, int) and not isinstance(default, Parameter.Type):
                 descriptor.integer_range = [IntegerRange(from_value=bounds[0],
                                                          to_value=bounds[1], step=1)]
             try:
@@ -215,6 +331,65 @@ class SafetyMonitor(Node):
         self._marker_period_s = values['marker_period_s']
         self._marker_worst_pairs = values['marker_worst_pairs']
         self._pair_names = list(collision_model(self._manipulator).pair_names)
+        self._state_file = values['state_file']
+        initial = values['initial_pose']
+        initial = [] if initial is None else list(initial)
+        if initial and len(initial) != 7:
+            raise StartupError("parameter 'initial_pose': expected 7 numbers (x y z phi_x "
+                               f'phi_y phi_z s23, m and rad), got {len(initial)}')
+        if initial and not all(math.isfinite(v) for v in initial):
+            raise StartupError(f"parameter 'initial_pose': must be finite, got {initial}")
+        self._initial_pose = np.array(initial, dtype=float) if initial else None
+
+    def _init_start_pose(self) -> None:
+        """The last approved pose at start-up: from the state file if it holds one, else
+        initial_pose; with a state file but neither, every command is vetoed. Without a state
+        file or initial_pose the first command is checked as a pose only."""
+        log = self.get_logger()
+        problem = None
+        if self._state_file:
+            try:
+                pose, stamp = read_state_file(self._state_file, self._manipulator.name)
+            except StateFileError as error:
+                problem = f'state file {self._state_file} {error}'
+            else:
+                self._checker.reset(pose)
+                self._start_pose_source, self._start_pose_stamp = 'state_file', stamp
+                log.info(f'last approved pose from {self._state_file} (approval {stamp}): '
+                         f'{pose.tolist()}; the first command is checked as the motion from it')
+                return
+        if self._initial_pose is not None:
+            self._checker.reset(self._initial_pose)
+            self._start_pose_source = 'initial_pose'
+            log.warning(('' if problem is None else f'{problem}: ') + 'start pose from the '
+                        f'initial_pose parameter: {self._initial_pose.tolist()}')
+            return
+        if problem is not None:
+            self._start_pose_problem = f'no last approved pose: {problem}'
+            log.error(f'{self._start_pose_problem}: every command is vetoed; restart with the '
+                      'state file of the last run or with the initial_pose parameter')
+
+    def _start_pose_reason(self) -> dict:
+        return {'criterion': 'start_pose',
+                'message': f'{self._start_pose_problem} (restart with the state file or the '
+                           'initial_pose parameter)',
+                'figures': {'state_file': self._state_file}}
+
+    def _write_state(self, command) -> None:
+        """Keep the pose about to be approved in the state file (before it is published)."""
+        start = time.perf_counter()
+        try:
+            self._state_writer.write(json.dumps(
+                {'format': STATE_FORMAT, 'manipulator': self._manipulator.name,
+                 'frame_id': self._frame_id, 'stamp': stamp_text(command.stamp),
+                 'pose': [float(v) for v in command.pose]}).encode())
+        except OSError as error:
+            raise StateWriteError(f'state file {self._state_file} not written '
+                                  f'({error.strerror or error}): not approved') from None
+        elapsed_us = (time.perf_counter() - start) * 1e6
+        self._state_writes += 1
+        self._state_write_sum_us += elapsed_us
+        self._state_write_max_us = max(self._state_write_max_us, elapsed_us)
 
     def _refuse_parameter_change(self, parameters) -> SetParametersResult:
         # Reached only if a read-only descriptor was bypassed: a second, explicit refusal.
@@ -250,6 +425,9 @@ class SafetyMonitor(Node):
             report = self._check(command.pose)
             safe = bool(report.safe)
             reasons = [] if safe else report.reasons()
+            if self._start_pose_problem is not None:   # no start pose: nothing is approved
+                reasons = [self._start_pose_reason()] + reasons
+                safe = False
             if safe:
                 fast = report.fast
                 positions = fast.actuator_positions
@@ -264,6 +442,9 @@ class SafetyMonitor(Node):
                     raise ArithmeticError('non-finite figures for a pose found safe')
                 approved = setpoint_message(command.stamp_msg(), self._frame_id, positions,
                                             rates, efforts)
+                if self._state_writer is not None:
+                    # before the approval is published: a restarted monitor knows it
+                    self._write_state(command)
         except Exception as error:  # noqa: BLE001 - any failure of the check is a veto
             reasons = [check_error_reason(error)]
             approved = None
@@ -272,7 +453,8 @@ class SafetyMonitor(Node):
         if approved is not None:
             self._approved_pub.publish(approved)
         elif report is not None and report.safe:
-            # the figures were not finite after all: the checker must not move on from here
+            # the figures were not finite after all, the state file could not be written or
+            # there is no start pose: the checker must not move on from here
             self._checker.reset(report.start_pose)
         latency_ms = (time.perf_counter() - start) * 1e3
         self._record_latency(latency_ms)
@@ -455,6 +637,22 @@ class SafetyMonitor(Node):
                           f'last verdict: {self._last_verdict}' if self._last_verdict
                           else 'no verdict yet',
                           {**counts, 'sequence': self._sequence}))
+        if self._start_pose_problem is not None:
+            start_level, start_text = error, self._start_pose_problem
+        elif self._start_pose_source == 'state_file':
+            start_level, start_text = ok, f'last approved pose from {self._state_file}'
+        elif self._start_pose_source == 'initial_pose':
+            start_level, start_text = ok, 'start pose from the initial_pose parameter'
+        else:
+            start_level, start_text = ok, 'no start pose: the first command is checked as a pose'
+        writes = self._state_writes
+        out.append(status(
+            'start pose', start_level, start_text,
+            {'source': self._start_pose_source, 'state_file': self._state_file,
+             'state_stamp': self._start_pose_stamp, 'state_writes': writes,
+             'state_write_mean_us': self._state_write_sum_us / writes if writes
+             else float('nan'),
+             'state_write_max_us': self._state_write_max_us if writes else float('nan')}))
         out.append(status(
             'approved_setpoints publishers', error if self._other_publishers else ok,
             ('another publisher on approved_setpoints: ' + ', '.join(self._other_publishers))
