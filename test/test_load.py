@@ -196,7 +196,6 @@ def one_khz(twin, duration_s):
     assert_bounded(run)
 
 
-@KNOWN_DEFECT
 def test_1khz_stream_has_zero_loss(twin):
     one_khz(twin, 5.0)
 

@@ -51,6 +51,78 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE)
+# Overload: at most this many commands wait (the newest; as the DDS queue did), and one
+# callback works off its backlog for at most this long before timers get their turn.
+BACKLOG_KEEP_NEWEST = STREAM_QOS.depth
+BACKLOG_BUDGET_S = 0.05
+# The diagnostics timer runs a little faster than diagnostics_period_s, so that timer jitter
+# never makes a gap between two statuses longer than the period.
+DIAGNOSTICS_TIMER_FACTOR = 0.9
+
+
+class DrainingSubscription:
+    """A subscription that takes the whole backlog of its DDS queue inside its callback.
+
+    DDS drops the oldest message of a full KEEP_LAST reader queue silently (counted nowhere).
+    Here the callback takes every waiting message itself (`take_message`; the EventsExecutor
+    cannot run callbacks that take the message info, but a take inside a callback works) into a
+    queue of at most `keep_newest` messages, hands them to `handler` oldest first, and takes
+    the backlog again after each one, so the DDS queue stays short. When more than
+    `keep_newest` wait, the oldest are discarded unhandled and counted. After `budget_s` the
+    callback returns (timers get their turn); what is still queued is handled by the next
+    callback or by a timer every `resume_period_s`.
+
+        received  - messages taken from DDS
+        overload  - of those, discarded unhandled (never passed to `handler`)
+
+    so received = handled + overload + waiting. Order is kept (oldest first); nothing is
+    handled twice.
+    """
+
+    def __init__(self, node: Node, msg_type, topic: str, handler, qos,
+                 keep_newest: int = BACKLOG_KEEP_NEWEST, budget_s: float = BACKLOG_BUDGET_S,
+                 resume_period_s: float = 0.005):
+        self.received = 0
+        self.overload = 0
+        self._handler = handler
+        self._budget_s = float(budget_s)
+        self._queue = collections.deque(maxlen=int(keep_newest))
+        self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos)
+        node.create_timer(resume_period_s, self._work)
+
+    @property
+    def waiting(self) -> int:
+        return len(self._queue)
+
+    def _put(self, msg) -> None:
+        self.received += 1
+        if len(self._queue) == self._queue.maxlen:
+            self.overload += 1            # the oldest waiting one makes room (deque maxlen)
+        self._queue.append(msg)
+
+    def _take_backlog(self) -> None:
+        sub = self.subscription
+        handle = sub.handle
+        while True:
+            with handle:
+                taken = handle.take_message(sub.msg_type, sub.raw)
+            if taken is None:
+                return
+            self._put(taken[0])
+
+    def _on_message(self, msg) -> None:
+        self._put(msg)
+        self._work()
+
+    def _work(self) -> None:
+        deadline = time.monotonic() + self._budget_s
+        self._take_backlog()
+        queue = self._queue
+        while queue:
+            self._handler(queue.popleft())
+            if time.monotonic() > deadline:
+                return
+            self._take_backlog()
 
 
 class StartupError(Exception):
@@ -75,10 +147,13 @@ class KinematicsNode(Node):
                                                     STREAM_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                       DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, 'pose_command', self._on_pose_command, STREAM_QOS)
-        self.create_subscription(PoseStamped, 'pose_command_6dof', self._on_pose_command_6dof,
-                                 STREAM_QOS)
-        self.create_timer(self._diagnostics_period_s, self._publish_diagnostics)
+        self._commands = [
+            DrainingSubscription(self, JointState, 'pose_command', self._on_pose_command,
+                                 STREAM_QOS),
+            DrainingSubscription(self, PoseStamped, 'pose_command_6dof',
+                                 self._on_pose_command_6dof, STREAM_QOS)]
+        self.create_timer(self._diagnostics_period_s * DIAGNOSTICS_TIMER_FACTOR,
+                          self._publish_diagnostics)
         self.get_logger().info(
             f"manipulator '{self._manipulator.name}' from {self._manipulator_file}; "
             f"frame '{self._frame_id}'")
@@ -204,7 +279,10 @@ class KinematicsNode(Node):
         if only_on_change and level == self._last_level:
             return
         self._last_level = level
-        values = {'forwarded': self._forwarded,
+        overload = sum(c.overload for c in self._commands)
+        values = {'received': sum(c.received - c.waiting for c in self._commands) - overload,
+                  'dropped_overload': overload,
+                  'forwarded': self._forwarded,
                   'dropped': sum(self._dropped.values()),
                   'dropped_pose_command': self._dropped['pose_command'],
                   'dropped_pose_command_6dof': self._dropped['pose_command_6dof'],

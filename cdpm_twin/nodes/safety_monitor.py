@@ -61,6 +61,7 @@ from ..model.command_check import CommandChecker, CommandVerdict
 from ..model.kinematics import actuator_rates
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.safety import thresholds_from_parameters
+from .kinematics_node import DrainingSubscription
 from .markers import safety_markers
 from .messages import (MalformedCommand, parse_pose_joint_state, parse_pose_stamped,
                        setpoint_message, stamp_text)
@@ -273,7 +274,11 @@ class SafetyMonitor(Node):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                       DIAGNOSTICS_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, 'markers', MARKER_QOS)
-        self.create_subscription(JointState, 'pose_to_check', self._on_pose_to_check, STREAM_QOS)
+        # takes its DDS backlog itself: commands that do not fit are counted (unchecked_overload)
+        # and never approved; the next checked one is checked as the motion from the last
+        # approved pose, so skipping commands skips no part of the path
+        self._pose_sub = DrainingSubscription(self, JointState, 'pose_to_check',
+                                              self._on_pose_to_check, STREAM_QOS)
         self.create_subscription(JointState, 'pose_command', self._on_pose_command, STREAM_QOS)
         self.create_subscription(PoseStamped, 'pose_command_6dof', self._on_pose_command_6dof,
                                  STREAM_QOS)
@@ -620,6 +625,8 @@ class SafetyMonitor(Node):
              'last_command_age_s': '' if age is None else age,
              'command_timeout_s': self._command_timeout_s,
              'checked': self._counts['approved'] + self._counts['vetoed'],
+             'received': self._pose_sub.received,
+             'unchecked_overload': self._pose_sub.overload,
              'seen_pose_command': self._counts['seen_pose_command'],
              'seen_pose_command_6dof': self._counts['seen_pose_command_6dof']}))
         checks = self._counts['approved'] + self._counts['vetoed']
