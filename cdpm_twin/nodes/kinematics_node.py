@@ -51,9 +51,10 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE)
-# Overload: at most this many commands wait (the newest; as the DDS queue did), and one
-# callback works off its backlog for at most this long before timers get their turn.
-BACKLOG_KEEP_NEWEST = STREAM_QOS.depth
+# Overload: at most this many commands wait (the newest: 1 s at 1 kHz, so a process that got
+# no CPU for a while loses nothing of a 1 kHz stream), and one callback works off its backlog
+# for at most this long before timers get their turn.
+BACKLOG_KEEP_NEWEST = 1000
 BACKLOG_BUDGET_S = 0.05
 # The diagnostics timer runs a little faster than diagnostics_period_s, so that timer jitter
 # never makes a gap between two statuses longer than the period.
@@ -74,6 +75,10 @@ class DrainingSubscription:
 
         received  - messages taken from DDS
         overload  - of those, discarded unhandled (never passed to `handler`)
+        lost      - messages DDS discarded before they could be taken (a full reader queue,
+                    e.g. when the process got no CPU): gaps in the publication sequence
+                    numbers of the taken messages' info, counted while exactly one publisher
+                    is matched (the info names no publisher; with two, numbers interleave)
 
     so received = handled + overload + waiting. Order is kept (oldest first); nothing is
     handled twice.
@@ -84,6 +89,10 @@ class DrainingSubscription:
                  resume_period_s: float = 0.005):
         self.received = 0
         self.overload = 0
+        self.lost = 0
+        self._last_sequence: int | None = None   # of the last taken message with its info
+        self._without_info = 0                  # taken since then by the executor (no info)
+        self._single_publisher = False
         self._handler = handler
         self._budget_s = float(budget_s)
         self._queue = collections.deque(maxlen=int(keep_newest))
@@ -108,14 +117,32 @@ class DrainingSubscription:
                 taken = handle.take_message(sub.msg_type, sub.raw)
             if taken is None:
                 return
+            self._count_gap(taken[1])
             self._put(taken[0])
 
+    def _count_gap(self, info) -> None:
+        sequence = info.get('publication_sequence_number') if isinstance(info, dict) else None
+        if not isinstance(sequence, int) or sequence <= 0:
+            self._last_sequence = None             # not supported by this RMW
+            return
+        last, between = self._last_sequence, self._without_info
+        self._last_sequence, self._without_info = sequence, 0
+        if last is not None and self._single_publisher and sequence > last:
+            # messages published between the two minus those the executor handed over
+            self.lost += max(sequence - last - 1 - between, 0)
+        # sequence <= last: another (or a restarted) publisher: a new baseline
+
     def _on_message(self, msg) -> None:
+        self._without_info += 1
         self._put(msg)
         self._work()
 
     def _work(self) -> None:
         deadline = time.monotonic() + self._budget_s
+        single = self.subscription.get_publisher_count() == 1
+        if not single:
+            self._last_sequence = None
+        self._single_publisher = single
         self._take_backlog()
         queue = self._queue
         while queue:
@@ -279,9 +306,8 @@ class KinematicsNode(Node):
         if only_on_change and level == self._last_level:
             return
         self._last_level = level
-        overload = sum(c.overload for c in self._commands)
-        values = {'received': sum(c.received - c.waiting for c in self._commands) - overload,
-                  'dropped_overload': overload,
+        values = {'received': sum(c.received - c.waiting - c.overload for c in self._commands),
+                  'dropped_overload': sum(c.overload + c.lost for c in self._commands),
                   'forwarded': self._forwarded,
                   'dropped': sum(self._dropped.values()),
                   'dropped_pose_command': self._dropped['pose_command'],

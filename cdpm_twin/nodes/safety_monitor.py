@@ -626,7 +626,7 @@ class SafetyMonitor(Node):
              'command_timeout_s': self._command_timeout_s,
              'checked': self._counts['approved'] + self._counts['vetoed'],
              'received': self._pose_sub.received,
-             'unchecked_overload': self._pose_sub.overload,
+             'unchecked_overload': self._pose_sub.overload + self._pose_sub.lost,
              'seen_pose_command': self._counts['seen_pose_command'],
              'seen_pose_command_6dof': self._counts['seen_pose_command_6dof']}))
         checks = self._counts['approved'] + self._counts['vetoed']
