@@ -38,15 +38,15 @@ from reliability_helpers import (KINEMATICS_STATUS, MONITOR_STATUS, REPO_ROOT, L
                                  stop, stream_index, stream_pose, stream_stamp, values,
                                  verify_approved, wait_until)
 
-# Open defect (fixed once the nodes/ files are free): the monitor keeps its last approved pose
-# in memory only (no `state_file`): a restarted monitor does not know it.
-pytestmark = [pytest.mark.ros, pytest.mark.xfail(
-    strict=True, reason='defect: safety monitor does not persist its last approved pose')]
+# The monitor persists its last approved pose in `state_file`; its very first start is
+# commissioned with `initial_pose` (the pose the machine is known to be in), because a
+# monitor with a state file but no state vetoes everything (conservative).
+pytestmark = [pytest.mark.ros]
 DOMAIN_ID = module_domain(2)
 PARAMS = os.path.join(REPO_ROOT, 'params')
 MANIP = thesis_manipulator()
 CODE = 301
-STREAM_S = 14.0
+STREAM_S = 20.0   # long enough for every restart below, including the bag recorder's
 
 
 def tunnelling_pose(start):
@@ -70,7 +70,7 @@ class Suite:
         self.bags = []
         self.kinematics = self.monitor = self.bag_recorder = None
         self.start_kinematics()
-        self.start_monitor()
+        self.start_monitor(initial_pose=stream_pose(0))   # commissioning: the first start
         self.start_bag_recorder()
         self.recorder = spawn_approved_recorder(self.approved_path,
                                                 os.path.join(self.folder, 'approved.log'),
@@ -85,8 +85,10 @@ class Suite:
         self.kinematics = spawn_kinematics(os.path.join(PARAMS, 'kinematics_node.yaml'),
                                            self.log('kinematics'), DOMAIN_ID)
 
-    def start_monitor(self, state=True):
+    def start_monitor(self, state=True, initial_pose=None):
         parameters = {'state_file': self.state_file} if state else {}
+        if initial_pose is not None:
+            parameters['initial_pose'] = '[' + ', '.join(repr(float(v)) for v in initial_pose) + ']'
         self.monitor = spawn_monitor(os.path.join(PARAMS, 'safety_monitor.yaml'),
                                      self.log('monitor'), DOMAIN_ID, parameters)
 

@@ -34,8 +34,11 @@ pytestmark = pytest.mark.ros
 # the kinematics node forwards ~40 % and the monitor checks ~30 % of the commands (check_poses
 # per command in both), and lost commands are counted nowhere.
 # Not strict: a colleague's faster nodes may make the 1 kHz test pass first (XPASS is shown).
-KNOWN_DEFECT = pytest.mark.xfail(strict=False, reason='defect: 1 kHz not sustained, drops not '
-                                 'counted (kinematics_node / safety_monitor)')
+# Open defect (the 1 kHz case is fixed): under a 10 kHz flood part of the commands is lost
+# inside DDS before a node sees them, and those are counted only while exactly one publisher
+# is matched on the topic (sequence gaps); the probe's idle publishers make it two here.
+KNOWN_DEFECT = pytest.mark.xfail(strict=False, reason='defect: DDS-level losses under a 10 kHz '
+                                 'flood are not all counted (several publishers on a topic)')
 DOMAIN_ID = module_domain(1)
 PARAMS = os.path.join(REPO_ROOT, 'params')
 LIVENESS_S = 1.0          # /diagnostics at least this often, from each node
