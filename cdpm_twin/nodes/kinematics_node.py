@@ -31,7 +31,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -41,6 +40,7 @@ from ..model.manipulator import ManipulatorFileError, load_manipulator, package_
 from ..model.redundancy import resolve_stroke
 from ..model.fast_check import FastChecker
 from ..model.safety import load_thresholds
+from .node_runner import StartupError, spin_node
 from .messages import (MalformedCommand, PoseCommand, parse_pose_joint_state,
                        parse_pose_stamped, pose_message, setpoint_message)
 
@@ -150,10 +150,6 @@ class DrainingSubscription:
             if time.monotonic() > deadline:
                 return
             self._take_backlog()
-
-
-class StartupError(Exception):
-    """A parameter that stops start-up; the message names the key."""
 
 
 class KinematicsNode(Node):
@@ -323,38 +319,6 @@ class KinematicsNode(Node):
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(array)
-
-
-def spin_node(node_class, name: str, args=None) -> int:
-    """rclpy.init, build the node, spin it with the EventsExecutor; exit code 0, or 2 when
-    start-up fails (one line on stderr naming the key, no traceback)."""
-    try:
-        rclpy.init(args=args)
-    except Exception as error:  # noqa: BLE001 - e.g. an unreadable --params-file
-        print(f'[{name}] cannot start: {error}', file=sys.stderr)
-        return 2
-    try:
-        node = node_class()
-    except StartupError as error:
-        print(f'[{name}] start-up failed: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    from rclpy.experimental import EventsExecutor
-    executor = EventsExecutor()
-    executor.add_node(node)
-    # The EventsExecutor of rclpy 7.1.6 never runs a callback in spin() or in a wait without
-    # timeout (it busy-loops); waits with a timeout work, so spin in slices of 1 s.
-    never = rclpy.Future()
-    try:
-        while rclpy.ok():
-            executor.spin_until_future_complete(never, timeout_sec=1.0)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
 
 
 def main(args=None) -> int:

@@ -49,7 +49,6 @@ from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -63,6 +62,7 @@ from ..model.manipulator import ManipulatorFileError, load_manipulator, package_
 from ..model.safety import thresholds_from_parameters
 from .kinematics_node import DrainingSubscription
 from .markers import safety_markers
+from .node_runner import StartupError, spin_node
 from .messages import (MalformedCommand, parse_pose_joint_state, parse_pose_stamped,
                        setpoint_message, stamp_text)
 
@@ -105,10 +105,6 @@ PARAMETERS = {
 }
 RATE_WINDOW_S = 1.0
 STATE_FORMAT = 'cdpm_twin/safety_monitor state 1'
-
-
-class StartupError(Exception):
-    """A parameter that stops start-up; the message names the key."""
 
 
 def flatten_figures(prefix: str, figures: dict) -> dict[str, str]:
@@ -701,33 +697,7 @@ class SafetyMonitor(Node):
 def main(args=None) -> int:
     """Start the monitor; exit code 0 on a normal shutdown, 2 when start-up fails (one line on
     stderr naming the key, no traceback)."""
-    try:
-        rclpy.init(args=args)
-    except Exception as error:  # noqa: BLE001 - e.g. an unreadable --params-file
-        print(f'[{NODE_NAME}] cannot start: {error}', file=sys.stderr)
-        return 2
-    try:
-        node = SafetyMonitor()
-    except StartupError as error:
-        print(f'[{NODE_NAME}] start-up failed: {error}', file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    from rclpy.experimental import EventsExecutor
-    executor = EventsExecutor()
-    executor.add_node(node)
-    # rclpy 7.1.6's EventsExecutor runs no callback in spin() (it busy-loops); waits with a
-    # timeout work, so spin in slices of 1 s.
-    never = rclpy.Future()
-    try:
-        while rclpy.ok():
-            executor.spin_until_future_complete(never, timeout_sec=1.0)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_node(SafetyMonitor, NODE_NAME, args)
 
 
 if __name__ == '__main__':

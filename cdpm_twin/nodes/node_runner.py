@@ -1,0 +1,47 @@
+"""Running one of the twin's nodes as a process: rclpy.init, build, spin, shut down.
+
+Shared by kinematics_node and safety_monitor so that both start, fail and stop alike:
+exit code 0 on a normal shutdown (SIGINT/SIGTERM), 2 when start-up fails, with one line on
+stderr that names the parameter and no traceback.
+"""
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+
+class StartupError(Exception):
+    """A parameter that stops start-up; the message names the key."""
+
+
+def spin_node(node_class, name: str, args=None) -> int:
+    """rclpy.init, build `node_class()`, spin it with the EventsExecutor; the exit code."""
+    try:
+        rclpy.init(args=args)
+    except Exception as error:  # noqa: BLE001 - e.g. an unreadable --params-file
+        print(f'[{name}] cannot start: {error}', file=sys.stderr)
+        return 2
+    try:
+        node = node_class()
+    except StartupError as error:
+        print(f'[{name}] start-up failed: {error}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    from rclpy.experimental import EventsExecutor
+    executor = EventsExecutor()
+    executor.add_node(node)
+    # The EventsExecutor of rclpy 7.1.6 never runs a callback in spin() or in a wait without
+    # timeout (it busy-loops); waits with a timeout work, so spin in slices of 1 s.
+    never = rclpy.Future()
+    try:
+        while rclpy.ok():
+            executor.spin_until_future_complete(never, timeout_sec=1.0)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
