@@ -176,6 +176,24 @@ def test_rigid_robot():
     assert np.array_equal(checker.safe_batch(poses), ref.safe)
 
 
+def test_actuator_rates_agree_with_numpy(manipulator, poses):
+    """Compiled q dot against kinematics.actuator_rates (dq/dX @ X dot, numpy) and against
+    central differences of the cable lengths, on random poses and rates."""
+    from cdpm_twin.model.kinematics import actuator_rates, inverse_kinematics
+    checker = FastChecker(manipulator)
+    rng = np.random.default_rng(11)
+    rates = rng.normal(0.0, 0.5, poses.shape)
+    fast = np.array([checker.actuator_rates(p, r) for p, r in zip(poses, rates)])
+    close(fast, actuator_rates(manipulator, poses, rates))
+    h = 1e-6
+    sample, sample_rates = poses[::50], rates[::50]
+    plus = inverse_kinematics(manipulator, sample + h * sample_rates).actuator_positions
+    minus = inverse_kinematics(manipulator, sample - h * sample_rates).actuator_positions
+    assert np.max(np.abs(fast[::50] - (plus - minus) / (2 * h))) <= 1e-6
+    with pytest.raises(ValueError):
+        checker.actuator_rates(poses[0], rates[0][:6])
+
+
 def test_rank_deficient_structure_matrix_uses_reference():
     """All cables vertical: rank(A) = 3 < 6, the numpy NNLS path gives the tensions."""
     with open(package_share_path('params', 'thesis_manipulator.yaml'), encoding='utf-8') as f:

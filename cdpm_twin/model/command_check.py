@@ -115,6 +115,11 @@ class CommandChecker:
         probe = MotionChecker(self.manipulator, self.thresholds, start_pose=pose)
         probe.check(pose + 1e-4)
 
+    def actuator_rates(self, pose, pose_rate) -> np.ndarray:
+        """q dot (9,), m/s, of pose X (7,) moving at X dot (7,) (compiled, see
+        `FastChecker.actuator_rates`)."""
+        return self._fast.actuator_rates(pose, pose_rate)
+
     def check(self, pose) -> CommandVerdict:
         """Check the command `pose` (7,); if safe it becomes the last approved pose."""
         pose = as_pose_batch(pose)

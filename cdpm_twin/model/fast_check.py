@@ -63,7 +63,7 @@ from .manipulator import Manipulator
 from .pose import as_pose_batch
 from .safety import CRITERIA, SafetyThresholds
 
-__all__ = ['FastChecker', 'FastResult', 'ROW_FIELDS', 'warm_up']
+__all__ = ['FastChecker', 'FastResult', 'ROW_FIELDS', 'rates_one', 'warm_up']
 
 _JIT = dict(cache=True, fastmath=False, error_model='numpy', nogil=True)
 _INLINE = dict(_JIT, inline='always')
@@ -932,6 +932,52 @@ def safe_one(pose, geo, segs, pairs, rsum):
     return _safe_into(pose, geo, segs, pairs, rsum, row, work)
 
 
+@numba.njit(**_JIT)
+def rates_one(pose, pose_rate, geo, out):
+    """q dot (9,) into out, m/s, for the pose X (7,) and its rate X dot (7,): [x', y', z'] m/s,
+    Euler-angle rates rad/s, s23' m/s, as `kinematics.actuator_rates` (dq/dX @ X dot):
+    qdot_k = -(v + omega x b_k + s23' R u23 [k on body 3]) . u_k with omega = E(phi) phi',
+    qdot_9 = s23'. A zero-length cable has u_k = 0, hence qdot_k = 0, as in numpy."""
+    x, y, z, s23 = pose[0], pose[1], pose[2], pose[6]
+    cx, cy, cz = math.cos(pose[3]), math.cos(pose[4]), math.cos(pose[5])
+    sx, sy, sz = math.sin(pose[3]), math.sin(pose[4]), math.sin(pose[5])
+    r00, r01, r02 = cy * cz, -cy * sz, sy
+    r10, r11, r12 = cx * sz + sx * sy * cz, cx * cz - sx * sy * sz, -sx * cy
+    r20, r21, r22 = sx * sz - cx * sy * cz, sx * cz + cx * sy * sz, cx * cy
+    ax23, ay23, az23 = geo[G_AXIS], geo[G_AXIS + 1], geo[G_AXIS + 2]
+    awx = r00 * ax23 + r01 * ay23 + r02 * az23
+    awy = r10 * ax23 + r11 * ay23 + r12 * az23
+    awz = r20 * ax23 + r21 * ay23 + r22 * az23
+    vx, vy, vz = pose_rate[0], pose_rate[1], pose_rate[2]
+    dpx, dpy, dpz, ds = pose_rate[3], pose_rate[4], pose_rate[5], pose_rate[6]
+    # omega = e_x phi_x' + Rx e_y phi_y' + Rx Ry e_z phi_z' (pose.euler_rate_matrix), CS1
+    wx = dpx + sy * dpz
+    wy = cx * dpy - sx * cy * dpz
+    wz = sx * dpy + cx * cy * dpz
+    for k in range(8):
+        up = geo[G_UPPER + k]
+        lx = geo[G_LOCAL + 3 * k] + s23 * ax23 * up
+        ly = geo[G_LOCAL + 3 * k + 1] + s23 * ay23 * up
+        lz = geo[G_LOCAL + 3 * k + 2] + s23 * az23 * up
+        bx = r00 * lx + r01 * ly + r02 * lz
+        by = r10 * lx + r11 * ly + r12 * lz
+        bz = r20 * lx + r21 * ly + r22 * lz
+        ex = geo[G_FRAME + 3 * k] - (x + bx)
+        ey = geo[G_FRAME + 3 * k + 1] - (y + by)
+        ez = geo[G_FRAME + 3 * k + 2] - (z + bz)
+        length = math.sqrt(ex * ex + ey * ey + ez * ez)
+        if not length > 0.0:
+            out[k] = 0.0
+            continue
+        ux, uy, uz = ex / length, ey / length, ez / length
+        # velocity of anchor B_k: v + omega x b_k + s23' R u23 (body 3 only)
+        px = vx + (wy * bz - wz * by) + ds * awx * up
+        py = vy + (wz * bx - wx * bz) + ds * awy * up
+        pz = vz + (wx * by - wy * bx) + ds * awz * up
+        out[k] = -(px * ux + py * uy + pz * uz)
+    out[8] = ds
+
+
 # ---------------------------------------------------------------------------------------------
 # Python API
 
@@ -1109,6 +1155,18 @@ class FastChecker:
             self._reference_tensions(np.asarray(pose, dtype=float)[None], row[None])
         return FastResult(row, self.thresholds)
 
+    def actuator_rates(self, pose, pose_rate) -> np.ndarray:
+        """q dot (9,), m/s, of the pose X (7,) moving at X dot (7,) (m/s, Euler-angle rates
+        rad/s, m/s): `kinematics.actuator_rates` compiled (~1 us instead of ~150 us)."""
+        pose = np.ascontiguousarray(pose, dtype=np.float64)
+        pose_rate = np.ascontiguousarray(pose_rate, dtype=np.float64)
+        if pose.shape != (7,) or pose_rate.shape != (7,):
+            raise ValueError(f'pose, pose_rate: expected shapes (7,), got {pose.shape}, '
+                             f'{pose_rate.shape}')
+        out = np.empty(9)
+        rates_one(pose, pose_rate, self._geo, out)
+        return out
+
     # -- batches ----------------------------------------------------------------------------
     def check_rows(self, poses) -> np.ndarray:
         """Packed rows (P, width) of poses (P, 7), reference fallback applied."""
@@ -1210,4 +1268,5 @@ def warm_up(manipulator: Manipulator | None = None) -> float:
     checker.check_rows(pose[None])
     checker.safe_batch(pose[None])
     checker.safe(pose)
+    checker.actuator_rates(pose, np.zeros(7))
     return time.perf_counter() - start
