@@ -213,9 +213,16 @@ def test_markers_show_the_collision(twin):
     times = [t for t, _ in twin.probe.markers]
     assert len(times) < 0.5 * len(twin.probe.clearances)    # throttled, not one per command
     from cdpm_twin.nodes.markers import safety_markers
-    report = check_poses(MANIP, poses_of('d')[27])
-    cables = next(m for m in safety_markers(report, 'world', twin.probe.node.get_clock()
-                                            .now().to_msg()).markers if m.ns == 'cables')
+    pose = poses_of('d')[27]
+    report = check_poses(MANIP, pose)
+    markers = safety_markers(MANIP, pose, report.clearances.clearance_m, 'world',
+                             twin.probe.node.get_clock().now().to_msg()).markers
+    cables = next(m for m in markers if m.ns == 'cables')
+    # the closest-point segment of the worst pair is as long as that pair's distance
+    worst = int(np.argmin(report.clearances.clearance_m))
+    closest = next(m for m in markers if m.ns == 'closest')
+    length = np.linalg.norm(np.subtract(*[(p.x, p.y, p.z) for p in closest.points[:2]]))
+    assert abs(length - report.clearances.distance_m[worst]) <= 1e-12
     assert len(cables.points) == 16 and len(cables.colors) == 16
     red = [k + 1 for k in range(8) if cables.colors[2 * k].g == 0.0]
     assert red == [1, 4, 5, 8]

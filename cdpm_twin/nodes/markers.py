@@ -1,5 +1,7 @@
 """RViz markers of one checked pose: cables coloured by clearance, platform, column, and the
-closest-distance segments of the worst pairs. A pure function of a `SafetyReport`.
+closest-distance segments of the worst pairs. A pure function of a pose and its clearances
+(the monitor has those from its compiled check; only the worst pairs' closest points are
+computed here, so a marker update costs a fraction of a millisecond, not a full numpy check).
 
 Every point is in the world frame CS1 (the configured frame_id), in metres. Line widths are the
 capsule diameters (2 rho), so what RViz draws is the collision model itself.
@@ -13,7 +15,9 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..model.collision import capsule_segments, collision_model
-from ..model.safety import SafetyReport
+from ..model.kinematics import inverse_kinematics
+from ..model.manipulator import Manipulator
+from ..model.segments import segment_proximity
 
 # A clearance at or above this is drawn fully green; at or below zero fully red (m).
 GREEN_CLEARANCE_M = 0.5
@@ -50,20 +54,23 @@ def _line_list(ns: str, frame_id: str, stamp: Time, segments: np.ndarray, width_
     return marker
 
 
-def safety_markers(report: SafetyReport, frame_id: str, stamp: Time,
+def safety_markers(manipulator: Manipulator, pose, clearance_m, frame_id: str, stamp: Time,
                    worst_pairs: int = 3) -> MarkerArray:
-    """Markers of a single-pose report (batch shape ()).
+    """Markers of one pose X (7,) whose pair clearances (n_pairs,) m, `collision_model`
+    order, are `clearance_m`.
 
     ns 'cables': LINE_LIST, each cable coloured by the smallest clearance of the pairs it is in;
     ns 'platform': the platform segments of both bodies; ns 'column': the prismatic column;
     ns 'closest': LINE_LIST from closest point to closest point of the `worst_pairs` pairs
     with the smallest clearance, coloured by that clearance; ns 'closest_labels': their names.
     """
-    manip = report.manipulator
+    manip = manipulator
     model = collision_model(manip)
     m = manip.cable_count
-    segments = capsule_segments(manip, report.kinematics)          # (17, 2, 3)
-    eps = report.clearances.clearance_m
+    segments = capsule_segments(manip, inverse_kinematics(manip, pose))     # (17, 2, 3)
+    eps = np.asarray(clearance_m, dtype=float)
+    if eps.shape != (model.pair_count,):
+        raise ValueError(f'clearance_m: expected {model.pair_count} values, got {eps.shape}')
     per_cable = np.full(m, np.inf)
     for k in range(model.pair_count):
         for capsule in (model.pair_first[k], model.pair_second[k]):
@@ -78,8 +85,10 @@ def safety_markers(report: SafetyReport, frame_id: str, stamp: Time,
     out.markers.append(_line_list('column', frame_id, stamp, segments[-1:],
                                   2 * manip.radius_column_m, colour=COLUMN_COLOUR))
     worst = np.argsort(eps, kind='stable')[:max(0, worst_pairs)]
-    closest = np.stack([report.clearances.closest_first_m[worst],
-                        report.clearances.closest_second_m[worst]], axis=-2)
+    first = segments[np.asarray(model.pair_first)[worst]]
+    second = segments[np.asarray(model.pair_second)[worst]]
+    prox = segment_proximity(first[:, 0], first[:, 1], second[:, 0], second[:, 1])
+    closest = np.stack([prox.closest_i, prox.closest_j], axis=-2)
     out.markers.append(_line_list('closest', frame_id, stamp, closest, 0.02,
                                   colours=[clearance_colour(eps[k]) for k in worst]))
     for rank, k in enumerate(worst):
