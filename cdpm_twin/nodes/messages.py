@@ -89,6 +89,8 @@ def _check_header(header, frame_id: str) -> tuple[int, int]:
 
 
 def _first_non_finite(values: np.ndarray, labels: Sequence[str], field: str) -> None:
+    if np.isfinite(values).all():      # the common case, without building an index array
+        return
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size:
         k = int(bad[0])
@@ -126,6 +128,25 @@ def _quoted(names) -> str:
     return shown
 
 
+_POSE_NAME_LIST = list(POSE_NAMES)
+
+
+def _check_columns(msg: JointState, names: list, position: np.ndarray,
+                   velocity: np.ndarray) -> None:
+    """Position one per name, velocity empty or one per name, effort empty, all finite."""
+    if position.size != len(names):
+        raise MalformedCommand(
+            f'position has {position.size} entries for {len(names)} names')
+    if velocity.size not in (0, len(names)):
+        raise MalformedCommand(
+            f'velocity has {velocity.size} entries for {len(names)} names '
+            '(must be empty or one per name)')
+    if len(msg.effort):
+        raise MalformedCommand(f'effort must be empty, has {len(msg.effort)} entries')
+    _first_non_finite(position, names, 'position')
+    _first_non_finite(velocity, names, 'velocity')
+
+
 def parse_pose_joint_state(msg: JointState, frame_id: str) -> PoseCommand:
     """Validate a 7-DOF JointState command and return it in `POSE_NAMES` order.
 
@@ -136,6 +157,12 @@ def parse_pose_joint_state(msg: JointState, frame_id: str) -> PoseCommand:
     """
     stamp = _check_header(msg.header, frame_id)
     names = list(msg.name)
+    if names == _POSE_NAME_LIST:       # the usual order: nothing unknown, missing or repeated
+        position = np.asarray(msg.position, dtype=float)
+        velocity = np.asarray(msg.velocity, dtype=float)
+        _check_columns(msg, names, position, velocity)
+        return PoseCommand(pose=position, pose_rate=velocity if velocity.size else None,
+                           stamp=stamp, frame_id=frame_id)
     unknown = [n for n in names if n not in POSE_NAMES]
     if unknown:
         raise MalformedCommand(
@@ -148,17 +175,7 @@ def parse_pose_joint_state(msg: JointState, frame_id: str) -> PoseCommand:
         raise MalformedCommand(f'missing name(s) {_quoted(missing)}')
     position = np.asarray(msg.position, dtype=float)
     velocity = np.asarray(msg.velocity, dtype=float)
-    if position.size != len(names):
-        raise MalformedCommand(
-            f'position has {position.size} entries for {len(names)} names')
-    if velocity.size not in (0, len(names)):
-        raise MalformedCommand(
-            f'velocity has {velocity.size} entries for {len(names)} names '
-            '(must be empty or one per name)')
-    if len(msg.effort):
-        raise MalformedCommand(f'effort must be empty, has {len(msg.effort)} entries')
-    _first_non_finite(position, names, 'position')
-    _first_non_finite(velocity, names, 'velocity')
+    _check_columns(msg, names, position, velocity)
     order = [names.index(n) for n in POSE_NAMES]
     return PoseCommand(pose=position[order], pose_rate=velocity[order] if velocity.size else None,
                        stamp=stamp, frame_id=frame_id)
