@@ -35,7 +35,6 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from ..model.kinematics import actuator_rates
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.redundancy import resolve_stroke
 from ..model.fast_check import FastChecker
@@ -285,7 +284,7 @@ class KinematicsNode(Node):
         try:
             report = self._fast.check(command.pose)
             rates = (None if command.pose_rate is None else
-                     actuator_rates(self._manipulator, command.pose, command.pose_rate))
+                     self._fast.actuator_rates(command.pose, command.pose_rate))
             efforts = np.append(report.tensions_n, report.prismatic_force_n)
             self._candidate_pub.publish(setpoint_message(
                 command.stamp_msg(), command.frame_id, report.actuator_positions, rates, efforts))

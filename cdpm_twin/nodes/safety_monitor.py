@@ -57,7 +57,6 @@ from visualization_msgs.msg import MarkerArray
 
 from ..model.collision import collision_model
 from ..model.command_check import CommandChecker, CommandVerdict
-from ..model.kinematics import actuator_rates
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.safety import thresholds_from_parameters
 from .kinematics_node import DrainingSubscription
@@ -432,14 +431,13 @@ class SafetyMonitor(Node):
             if safe:
                 fast = report.fast
                 positions = fast.actuator_positions
-                rates = (None if command.pose_rate is None else actuator_rates(
-                    self._manipulator, command.pose, command.pose_rate))
+                rates = (None if command.pose_rate is None else
+                         self._checker.actuator_rates(command.pose, command.pose_rate))
                 efforts = np.append(fast.tensions_n, fast.prismatic_force_n)
                 # fail safe: an approval rests on finite figures only (a NaN clearance
-                # compares as 'no collision')
-                finite = [positions, efforts, fast.clearance_m, fast.sigma_min,
-                          fast.force_closure_margin] + ([] if rates is None else [rates])
-                if not all(np.all(np.isfinite(a)) for a in finite):
+                # compares as 'no collision'); the row holds every figure of the pose
+                if not (np.isfinite(fast.row).all()
+                        and (rates is None or np.isfinite(rates).all())):
                     raise ArithmeticError('non-finite figures for a pose found safe')
                 approved = setpoint_message(command.stamp_msg(), self._frame_id, positions,
                                             rates, efforts)
@@ -532,8 +530,8 @@ class SafetyMonitor(Node):
         if self._marker_period_s <= 0 or now - self._last_marker_time < self._marker_period_s:
             return
         self._last_marker_time = now
-        # the numpy report (closest points) is computed here only, at the marker rate
-        self._marker_pub.publish(safety_markers(report.report(), self._frame_id, stamp,
+        self._marker_pub.publish(safety_markers(self._manipulator, report.pose,
+                                                report.clearance_m, self._frame_id, stamp,
                                                 self._marker_worst_pairs))
 
     def _record_latency(self, latency_ms: float) -> None:
