@@ -6,6 +6,7 @@ stderr that names the parameter and no traceback.
 """
 from __future__ import annotations
 
+import gc
 import sys
 
 import rclpy
@@ -29,6 +30,11 @@ def spin_node(node_class, name: str, args=None) -> int:
         print(f'[{name}] start-up failed: {error}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    # Everything built so far (modules, numba dispatchers, the model) lives as long as the
+    # process: out of the collector's way, so that a full collection scans only what the
+    # callbacks allocate (a collection over all of it stalled a callback for ~5 ms).
+    gc.collect()
+    gc.freeze()
     from rclpy.experimental import EventsExecutor
     executor = EventsExecutor()
     executor.add_node(node)
