@@ -606,7 +606,22 @@ class LatencyScenario:
         self.connect_s = time.monotonic() - self._started
         return True
 
+    def _cpu_seconds(self) -> dict:
+        """user + system CPU seconds so far of every process but the source (which exits)."""
+        import psutil
+        out = {}
+        for proc in self.procs.procs:
+            if proc is self.source or proc.poll() is not None:
+                continue
+            try:
+                times = psutil.Process(proc.pid).cpu_times()
+            except psutil.Error:
+                continue
+            out[proc.bench_name] = times.user + times.system
+        return out
+
     def go(self) -> None:
+        self._cpu_at_go = self._cpu_seconds()
         self.source.stdin.write('go\n')
         self.source.stdin.flush()
 
@@ -615,6 +630,7 @@ class LatencyScenario:
             self.source.wait(self.seconds + 30.0)
         except subprocess.TimeoutExpired:
             self.error = f'{self.kind}: the source did not finish'
+        self._cpu_at_end = self._cpu_seconds()
 
     def finish(self) -> dict:
         """Stop everything and return the figures (or {'not_available': reason})."""
@@ -648,6 +664,12 @@ class LatencyScenario:
                'connect_s': self.connect_s, 'wall_s': time.monotonic() - self.began,
                'source_schedule_lateness_ms_p99':
                    float(np.percentile(sent['late_ns'], 99) / 1e6) if sent['late_ns'] else None}
+        # what each process spends per command (all its threads): what limits the rate
+        start, end = getattr(self, '_cpu_at_go', {}), getattr(self, '_cpu_at_end', {})
+        if stamps:
+            out['cpu_us_per_message'] = {name: round((end[name] - start[name]) * 1e6
+                                                     / len(stamps), 1)
+                                         for name in end if name in start}
         if len(latency_ms):
             out.update({'p50_ms': float(np.percentile(latency_ms, 50)),
                         'p99_ms': float(np.percentile(latency_ms, 99)),
@@ -728,6 +750,10 @@ def row4(ctx) -> dict:
         for key in ('p50_ms', 'p99_ms', 'lost'):
             if key in slow:
                 figures[f'twin_at_100hz_{key}'] = slow[key]
+    if 'cpu_us_per_message' in bare:
+        baseline['bare_chain_cpu_us_per_command'] = sum(bare['cpu_us_per_message'].values())
+    if 'cpu_us_per_message' in twin:
+        figures['twin_cpu_us_per_command'] = sum(twin['cpu_us_per_message'].values())
     if 'p99_ms' in twin:
         for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
             figures[f'twin_{key}'] = twin[key]
