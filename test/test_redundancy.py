@@ -1,6 +1,7 @@
 """Automatic stroke (cdpm_twin.model.redundancy): a safe s23 on the 6-DOF descent of thesis
 trajectory a, collision-free rotation beyond the s23 = 4 limit (trajectories c/d), continuity
 between consecutive commands, and the simulate command on a 6-DOF trajectory file."""
+import dataclasses
 import json
 import math
 import os
@@ -169,6 +170,30 @@ def test_greedy_online_commands_are_continuous(manip, thresholds, rotation_poses
         strokes.append(choice.stroke)
         previous = choice.stroke
     assert strokes[-1] <= 2.3     # retracted: s23 = 2.3 collides from phi_x ~ 0.23 rad
+
+
+def test_compiled_check_gives_the_same_strokes(manip, thresholds, rotation_poses):
+    """resolve_stroke with the FastChecker (what the kinematics node runs) against the numpy
+    check_poses path: the same stroke (1e-12 m), margin and verdict, on the thesis rotation
+    (online, step-limited) and on random 6-DOF poses (whole range)."""
+    from cdpm_twin.model.fast_check import FastChecker
+    checker = FastChecker(manip, thresholds)
+    rng = np.random.default_rng(3)
+    random6 = np.column_stack([rng.uniform(2, 8, (80, 3)), rng.normal(0, 0.15, (80, 3))])
+    previous = None
+    cases = [(pose[:6], True) for pose in rotation_poses[:80]] + [(p, False) for p in random6]
+    for pose6, online in cases:
+        kwargs = dict(previous_stroke=previous, max_stroke_step_m=0.03) if online else {}
+        numpy_choice = rd.resolve_stroke(manip, pose6, thresholds, **kwargs)
+        fast_choice = rd.resolve_stroke(manip, pose6, thresholds, checker=checker, **kwargs)
+        assert abs(fast_choice.stroke - numpy_choice.stroke) <= 1e-12, pose6
+        assert fast_choice.safe == numpy_choice.safe
+        assert abs(fast_choice.margin - numpy_choice.margin) <= 1e-9
+        if online:
+            previous = numpy_choice.stroke
+    stricter = dataclasses.replace(thresholds, clearance_min_m=0.05)
+    with pytest.raises(ValueError, match='thresholds'):    # a checker for other thresholds
+        rd.resolve_stroke(manip, random6[0], stricter, checker=checker)
 
 
 def test_fixed_stroke_manipulator_keeps_its_stroke(thresholds):

@@ -150,14 +150,43 @@ def _with_strokes(poses6: np.ndarray, strokes: np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class _CompiledFigures:
+    """The figures `stroke_margins` reads, from `FastChecker.check_batch` (same definitions)."""
+
+    thresholds: SafetyThresholds
+    min_clearance_m: np.ndarray
+    force_closure_margin: np.ndarray
+    sigma_min: np.ndarray
+    wrench_feasible: np.ndarray
+    limit_violation: np.ndarray
+    safe: np.ndarray
+
+
 def evaluate_strokes(manipulator: Manipulator, poses6, strokes,
                      thresholds: SafetyThresholds | None = None,
-                     scales: MarginScales | None = None) -> StrokeMargins:
-    """Margins of poses (n, 6) at strokes (n, k) (m): one batched safety check of n*k poses."""
+                     scales: MarginScales | None = None, checker=None) -> StrokeMargins:
+    """Margins of poses (n, 6) at strokes (n, k) (m): one batched safety check of n*k poses.
+
+    checker: optional `fast_check.FastChecker` of this manipulator: the compiled check (same
+    figures to 1e-12, ~100x faster) instead of `check_poses`; its thresholds are used, and
+    `thresholds`, if given, must equal them."""
     poses6 = _poses6(poses6).reshape(-1, 6)
     strokes = np.asarray(strokes, dtype=float).reshape(len(poses6), -1)
-    report = check_poses(manipulator, _with_strokes(poses6, strokes), thresholds)
-    return stroke_margins(report, scales)
+    poses = _with_strokes(poses6, strokes)
+    if checker is None:
+        return stroke_margins(check_poses(manipulator, poses, thresholds), scales)
+    if checker.manipulator is not manipulator:
+        raise ValueError('evaluate_strokes: the checker is for another manipulator')
+    if thresholds is not None and thresholds != checker.thresholds:
+        raise ValueError(f'evaluate_strokes: thresholds {thresholds} differ from the '
+                         f"checker's {checker.thresholds}")
+    figures = checker.check_batch(poses)
+    return stroke_margins(_CompiledFigures(
+        thresholds=checker.thresholds, min_clearance_m=figures['min_clearance_m'],
+        force_closure_margin=figures['force_closure_margin'], sigma_min=figures['sigma_min'],
+        wrench_feasible=figures['wrench_feasible'], limit_violation=figures['limit'],
+        safe=figures['safe']), scales)
 
 
 def _stroke_range(manipulator: Manipulator) -> tuple[float, float]:
@@ -167,7 +196,8 @@ def _stroke_range(manipulator: Manipulator) -> tuple[float, float]:
 def resolve_strokes(manipulator: Manipulator, poses6, thresholds: SafetyThresholds | None = None,
                     low=None, high=None, samples: int = DEFAULT_SAMPLES,
                     refine_rounds: int = REFINE_ROUNDS,
-                    scales: MarginScales | None = None) -> tuple[np.ndarray, StrokeMargins]:
+                    scales: MarginScales | None = None,
+                    checker=None) -> tuple[np.ndarray, StrokeMargins]:
     """Best stroke for each of the poses (n, 6) independently, within [low, high] (n,) (m;
     default the stroke range).
 
@@ -176,6 +206,7 @@ def resolve_strokes(manipulator: Manipulator, poses6, thresholds: SafetyThreshol
     clipped to the window) and keep the best, shrinking h by (REFINE_SAMPLES - 1) / 2 per
     round. The grid is what finds the global optimum of a multi-modal margin; the refinement
     only polishes it (final resolution h_grid / 4**rounds).
+    checker: optional FastChecker (see `evaluate_strokes`).
     Returns (strokes (n,), StrokeMargins of the chosen strokes, shape (n,)).
     """
     poses6 = _poses6(poses6).reshape(-1, 6)
@@ -189,7 +220,7 @@ def resolve_strokes(manipulator: Manipulator, poses6, thresholds: SafetyThreshol
     samples = max(int(samples), 1)
     t = np.linspace(0.0, 1.0, samples) if samples > 1 else np.zeros(1)
     grid = low[:, None] + t[None, :] * (high - low)[:, None]
-    terms = evaluate_strokes(manipulator, poses6, grid, thresholds, scales)
+    terms = evaluate_strokes(manipulator, poses6, grid, thresholds, scales, checker)
     best = np.argmax(terms.score.reshape(n, -1), axis=1)
     stroke = grid[np.arange(n), best]
     score = terms.score.reshape(n, -1)[np.arange(n), best]
@@ -200,14 +231,15 @@ def resolve_strokes(manipulator: Manipulator, poses6, thresholds: SafetyThreshol
             break
         cand = np.clip(stroke[:, None] + offsets[None, :] * h[:, None], low[:, None],
                        high[:, None])
-        cand_terms = evaluate_strokes(manipulator, poses6, cand, thresholds, scales)
+        cand_terms = evaluate_strokes(manipulator, poses6, cand, thresholds, scales, checker)
         cand_score = cand_terms.score.reshape(n, -1)
         k = np.argmax(cand_score, axis=1)
         better = cand_score[np.arange(n), k] > score
         stroke = np.where(better, cand[np.arange(n), k], stroke)
         score = np.where(better, cand_score[np.arange(n), k], score)
         h = h * 2.0 / (REFINE_SAMPLES - 1)
-    final = evaluate_strokes(manipulator, poses6, stroke[:, None], thresholds, scales)
+    final = evaluate_strokes(manipulator, poses6, stroke[:, None], thresholds, scales,
+                             checker)
     flat = StrokeMargins(**{f.name: np.asarray(getattr(final, f.name)).reshape(n)
                             for f in dataclasses.fields(StrokeMargins)})
     return stroke, flat
@@ -235,13 +267,14 @@ def stroke_window(manipulator: Manipulator, previous_stroke: float | None,
 def resolve_stroke(manipulator: Manipulator, pose6, thresholds: SafetyThresholds | None = None,
                    previous_stroke: float | None = None, max_stroke_step_m: float | None = None,
                    samples: int = DEFAULT_SAMPLES, scales: MarginScales | None = None,
-                   refine_rounds: int = REFINE_ROUNDS) -> StrokeChoice:
+                   refine_rounds: int = REFINE_ROUNDS, checker=None) -> StrokeChoice:
     """The stroke s23 (m) for one 6-DOF pose [x, y, z (m, CS1), phi_x, phi_y, phi_z (rad)]
     that maximises the safety margin (module docstring), searched within
     previous_stroke +- max_stroke_step_m (when both are given) inside [stroke_min, stroke_max].
 
     A manipulator with a fixed stroke returns that stroke. The choice is the best of a grid of
-    `samples` strokes over the window, refined (see `resolve_strokes`).
+    `samples` strokes over the window, refined (see `resolve_strokes`). checker: optional
+    FastChecker (see `evaluate_strokes`): what the kinematics node uses, ~0.3 ms a command.
     """
     pose6 = _poses6(pose6)
     if pose6.shape != (6,):
@@ -251,7 +284,8 @@ def resolve_stroke(manipulator: Manipulator, pose6, thresholds: SafetyThresholds
     if low == high:
         samples = 1
     stroke, terms = resolve_strokes(manipulator, pose6[None], thresholds, low=low, high=high,
-                                    samples=samples, refine_rounds=refine_rounds, scales=scales)
+                                    samples=samples, refine_rounds=refine_rounds, scales=scales,
+                                    checker=checker)
     return StrokeChoice(stroke=float(stroke[0]), margin=float(terms.margin[0]),
                         safe=bool(terms.safe[0]), window=(float(low), float(high)),
                         score=float(terms.score[0]))
