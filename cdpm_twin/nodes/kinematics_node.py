@@ -272,7 +272,8 @@ class KinematicsNode(Node):
             # at most max_stroke_step_m, so the stroke stays continuous
             choice = resolve_stroke(self._manipulator, command.pose[:6], self._thresholds,
                                     previous_stroke=self._last_stroke_m,
-                                    max_stroke_step_m=self._max_stroke_step_m)
+                                    max_stroke_step_m=self._max_stroke_step_m,
+                                    checker=self._fast)
             command.pose[6] = choice.stroke
             self._last_stroke_m = float(choice.stroke)
         self._forward(command)
