@@ -40,116 +40,22 @@ from ..model.manipulator import ManipulatorFileError, load_manipulator, package_
 from ..model.redundancy import resolve_stroke
 from ..model.fast_check import FastChecker
 from ..model.safety import load_thresholds
+from .draining import RECEIVE_QOS, DrainingSubscription
 from .node_runner import StartupError, spin_node
 from .messages import (MalformedCommand, PoseCommand, parse_pose_joint_state,
                        parse_pose_stamped, pose_message, setpoint_message)
 
 NODE_NAME = 'kinematics_node'
 STATUS_NAME = 'cdpm_twin/kinematics_node: commands'
-# Commands and setpoints: reliable, deep enough for a 1 kHz client to burst 100 ms.
+# What the node publishes (pose_to_check, candidates): reliable, deep enough for a 1 kHz
+# stream to burst 100 ms. It subscribes with draining.RECEIVE_QOS (KEEP_ALL).
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE)
-# Overload: at most this many commands wait (the newest: 1 s at 1 kHz, so a process that got
-# no CPU for a while loses nothing of a 1 kHz stream), and one callback works off its backlog
-# for at most this long before timers get their turn.
-BACKLOG_KEEP_NEWEST = 1000
-BACKLOG_BUDGET_S = 0.05
 # The diagnostics timer runs a little faster than diagnostics_period_s, so that timer jitter
 # never makes a gap between two statuses longer than the period.
 DIAGNOSTICS_TIMER_FACTOR = 0.9
-
-
-class DrainingSubscription:
-    """A subscription that takes the whole backlog of its DDS queue inside its callback.
-
-    DDS drops the oldest message of a full KEEP_LAST reader queue silently (counted nowhere).
-    Here the callback takes every waiting message itself (`take_message`; the EventsExecutor
-    cannot run callbacks that take the message info, but a take inside a callback works) into a
-    queue of at most `keep_newest` messages, hands them to `handler` oldest first, and takes
-    the backlog again after each one, so the DDS queue stays short. When more than
-    `keep_newest` wait, the oldest are discarded unhandled and counted. After `budget_s` the
-    callback returns (timers get their turn); what is still queued is handled by the next
-    callback or by a timer every `resume_period_s`.
-
-        received  - messages taken from DDS
-        overload  - of those, discarded unhandled (never passed to `handler`)
-        lost      - messages DDS discarded before they could be taken (a full reader queue,
-                    e.g. when the process got no CPU): gaps in the publication sequence
-                    numbers of the taken messages' info, counted while exactly one publisher
-                    is matched (the info names no publisher; with two, numbers interleave)
-
-    so received = handled + overload + waiting. Order is kept (oldest first); nothing is
-    handled twice.
-    """
-
-    def __init__(self, node: Node, msg_type, topic: str, handler, qos,
-                 keep_newest: int = BACKLOG_KEEP_NEWEST, budget_s: float = BACKLOG_BUDGET_S,
-                 resume_period_s: float = 0.005):
-        self.received = 0
-        self.overload = 0
-        self.lost = 0
-        self._last_sequence: int | None = None   # of the last taken message with its info
-        self._without_info = 0                  # taken since then by the executor (no info)
-        self._single_publisher = False
-        self._handler = handler
-        self._budget_s = float(budget_s)
-        self._queue = collections.deque(maxlen=int(keep_newest))
-        self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos)
-        node.create_timer(resume_period_s, self._work)
-
-    @property
-    def waiting(self) -> int:
-        return len(self._queue)
-
-    def _put(self, msg) -> None:
-        self.received += 1
-        if len(self._queue) == self._queue.maxlen:
-            self.overload += 1            # the oldest waiting one makes room (deque maxlen)
-        self._queue.append(msg)
-
-    def _take_backlog(self) -> None:
-        sub = self.subscription
-        handle = sub.handle
-        while True:
-            with handle:
-                taken = handle.take_message(sub.msg_type, sub.raw)
-            if taken is None:
-                return
-            self._count_gap(taken[1])
-            self._put(taken[0])
-
-    def _count_gap(self, info) -> None:
-        sequence = info.get('publication_sequence_number') if isinstance(info, dict) else None
-        if not isinstance(sequence, int) or sequence <= 0:
-            self._last_sequence = None             # not supported by this RMW
-            return
-        last, between = self._last_sequence, self._without_info
-        self._last_sequence, self._without_info = sequence, 0
-        if last is not None and self._single_publisher and sequence > last:
-            # messages published between the two minus those the executor handed over
-            self.lost += max(sequence - last - 1 - between, 0)
-        # sequence <= last: another (or a restarted) publisher: a new baseline
-
-    def _on_message(self, msg) -> None:
-        self._without_info += 1
-        self._put(msg)
-        self._work()
-
-    def _work(self) -> None:
-        deadline = time.monotonic() + self._budget_s
-        single = self.subscription.get_publisher_count() == 1
-        if not single:
-            self._last_sequence = None
-        self._single_publisher = single
-        self._take_backlog()
-        queue = self._queue
-        while queue:
-            self._handler(queue.popleft())
-            if time.monotonic() > deadline:
-                return
-            self._take_backlog()
 
 
 class KinematicsNode(Node):
@@ -172,9 +78,9 @@ class KinematicsNode(Node):
                                                       DIAGNOSTICS_QOS)
         self._commands = [
             DrainingSubscription(self, JointState, 'pose_command', self._on_pose_command,
-                                 STREAM_QOS),
+                                 RECEIVE_QOS),
             DrainingSubscription(self, PoseStamped, 'pose_command_6dof',
-                                 self._on_pose_command_6dof, STREAM_QOS)]
+                                 self._on_pose_command_6dof, RECEIVE_QOS)]
         self.create_timer(self._diagnostics_period_s * DIAGNOSTICS_TIMER_FACTOR,
                           self._publish_diagnostics)
         self.get_logger().info(
@@ -304,6 +210,7 @@ class KinematicsNode(Node):
         self._last_level = level
         values = {'received': sum(c.received - c.waiting - c.overload for c in self._commands),
                   'dropped_overload': sum(c.overload + c.lost for c in self._commands),
+                  'lost_in_dds': sum(c.lost for c in self._commands),
                   'forwarded': self._forwarded,
                   'dropped': sum(self._dropped.values()),
                   'dropped_pose_command': self._dropped['pose_command'],

@@ -60,7 +60,7 @@ from ..model.command_check import CommandChecker, CommandVerdict
 from ..model.kinematics import actuator_rates
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.safety import thresholds_from_parameters
-from .kinematics_node import DrainingSubscription
+from .draining import RECEIVE_QOS, DrainingSubscription
 from .markers import safety_markers
 from .node_runner import StartupError, spin_node
 from .messages import (MalformedCommand, parse_pose_joint_state, parse_pose_stamped,
@@ -274,10 +274,14 @@ class SafetyMonitor(Node):
         # and never approved; the next checked one is checked as the motion from the last
         # approved pose, so skipping commands skips no part of the path
         self._pose_sub = DrainingSubscription(self, JointState, 'pose_to_check',
-                                              self._on_pose_to_check, STREAM_QOS)
-        self.create_subscription(JointState, 'pose_command', self._on_pose_command, STREAM_QOS)
-        self.create_subscription(PoseStamped, 'pose_command_6dof', self._on_pose_command_6dof,
-                                 STREAM_QOS)
+                                              self._on_pose_to_check, RECEIVE_QOS)
+        # the command topics, for 'rejected' verdicts: what does not fit is counted
+        # (unvalidated_overload) and gets no verdict here (nor is it ever approved)
+        self._command_subs = [
+            DrainingSubscription(self, JointState, 'pose_command', self._on_pose_command,
+                                 RECEIVE_QOS),
+            DrainingSubscription(self, PoseStamped, 'pose_command_6dof',
+                                 self._on_pose_command_6dof, RECEIVE_QOS)]
         # One timer for staleness, the publisher watch and the periodic /diagnostics.
         tick = min(self._diagnostics_period_s, self._command_timeout_s / 4.0, 0.25)
         self.create_timer(tick, self._on_timer)
@@ -623,6 +627,8 @@ class SafetyMonitor(Node):
              'checked': self._counts['approved'] + self._counts['vetoed'],
              'received': self._pose_sub.received,
              'unchecked_overload': self._pose_sub.overload + self._pose_sub.lost,
+             'lost_in_dds': self._pose_sub.lost,
+             'unvalidated_overload': sum(s.overload + s.lost for s in self._command_subs),
              'seen_pose_command': self._counts['seen_pose_command'],
              'seen_pose_command_6dof': self._counts['seen_pose_command_6dof']}))
         checks = self._counts['approved'] + self._counts['vetoed']
