@@ -268,6 +268,7 @@ class LightProbe:
         self.node = rclpy.create_node(name, context=self.context)
         self.lock = threading.Condition()
         self.verdicts: list = []
+        self._verdict_by_stamp: dict = {}     # stamp text -> the latest verdict for it
         self.diagnostics: list = []
         self.pose_pub = self.node.create_publisher(JointState, 'pose_command', STREAM_QOS)
         self.pose6_pub = self.node.create_publisher(PoseStamped, 'pose_command_6dof',
@@ -281,8 +282,8 @@ class LightProbe:
             latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                                  reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            self.node.create_subscription(DiagnosticStatus, 'verdict',
-                                          self._store(self.verdicts), latched)
+            self.node.create_subscription(DiagnosticStatus, 'verdict', self._store_verdict,
+                                          latched)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -300,6 +301,14 @@ class LightProbe:
                 target.append((time.monotonic(), msg))
                 self.lock.notify_all()
         return callback
+
+    def _store_verdict(self, msg):
+        stamp = next((kv.value for kv in msg.values if kv.key == 'stamp'), None)
+        with self.lock:
+            self.verdicts.append((time.monotonic(), msg))
+            if stamp is not None:
+                self._verdict_by_stamp[stamp] = msg
+            self.lock.notify_all()
 
     def close(self):
         import rclpy
@@ -345,10 +354,10 @@ class LightProbe:
         return self.wait_for(found, timeout, f'status {name!r}')
 
     def verdict_for(self, key: str):
-        for _, v in reversed(self.verdicts):
-            if values(v).get('stamp') == key:
-                return v
-        return None
+        """The latest verdict for stamp text `key`, or None (a dict look-up: a fuzz run of
+        100,000 commands must not scan every verdict per command)."""
+        with self.lock:
+            return self._verdict_by_stamp.get(key)
 
     def wait_verdict(self, key: str, timeout: float = 5.0):
         return self.wait_for(lambda: self.verdict_for(key), timeout, f'verdict for {key}')

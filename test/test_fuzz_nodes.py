@@ -221,18 +221,39 @@ def classify(topic, msg):
 
 def static_failures(pose):
     """Criteria that check_poses fails for the pose (check_error if it raises)."""
+    return static_failures_batch(np.asarray(pose, dtype=float)[None, :])[0]
+
+
+def static_failures_batch(poses, chunk: int = 512):
+    """static_failures of each pose of (n, 7): check_poses batched (a batch that raises is
+    checked in halves, so that a pose that raises gets check_error and the others their
+    criteria)."""
     import warnings
+    out = []
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', RuntimeWarning)
-        try:
-            report = check_poses(MANIP, pose, THRESHOLDS)
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
-            return {'check_error'}
-    arrays = [report.clearances.clearance_m, report.sigma_min, report.force_closure_margin,
-              report.actuator_positions]
-    if bool(report.safe) and not all(np.all(np.isfinite(a)) for a in arrays):
-        return {'check_error'}
-    return {r['criterion'] for r in report.reasons()}
+        for start in range(0, len(poses), chunk):
+            batch = poses[start:start + chunk]
+            try:
+                report = check_poses(MANIP, batch, THRESHOLDS)
+            except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+                if len(batch) == 1:
+                    out.append({'check_error'})
+                else:           # halves, until the poses that raise are alone
+                    out += static_failures_batch(batch, (len(batch) + 1) // 2)
+                continue
+            finite = np.ones(len(batch), dtype=bool)
+            for a in (report.clearances.clearance_m, report.sigma_min,
+                      report.force_closure_margin, report.actuator_positions):
+                a = np.asarray(a, dtype=float).reshape(len(batch), -1)
+                finite &= np.all(np.isfinite(a), axis=1)
+            safe = np.asarray(report.safe, dtype=bool).reshape(len(batch))
+            for k in range(len(batch)):
+                if safe[k] and not finite[k]:
+                    out.append({'check_error'})
+                else:
+                    out.append({r['criterion'] for r in report.reasons(k)})
+    return out
 
 
 class Running:
@@ -269,6 +290,11 @@ class Running:
             p.pose_pub.publish(pose_joint_state([5.0, 5.0, 4.0, 0, 0, 0, 3.0], stamp))
             try:
                 p.wait_verdict(stamp_text(stamp), 0.5)
+                # and the recorder has matched the kinematics node's pose_to_check writer
+                # (the 6-DOF commands' resolved poses are taken from its rows)
+                wait_until(lambda: stamp_text(stamp) in {
+                    r['stamp'] for r in approved_rows(self.recorded, 'pose_to_check')},
+                    0.5, what='the warm-up pose_to_check recorded')
                 break
             except TimeoutError:
                 if time.monotonic() > deadline:
@@ -318,6 +344,8 @@ def run_fuzz(running, count, seed, base_sec):
     commanded, rates, six_dof = {}, {}, {}
     verdict_kinds = {'approved': 0, 'veto': 0, 'rejected': 0}
     problems = []
+    to_check = []       # (i, topic, pose, approved, verdict criteria) of pose commands
+    t0 = time.monotonic()
     for i in range(count):
         topic, msg = fuzzer.command(i)
         parsed, got = classify(topic, msg)
@@ -354,15 +382,20 @@ def run_fuzz(running, count, seed, base_sec):
             continue
         commanded[key] = parsed.pose
         rates[key] = None if parsed.pose_rate is None else parsed.pose_rate
-        failed = static_failures(parsed.pose)
+        # checked against check_poses after the run, batched (~3 ms per pose one by one)
+        to_check.append((i, topic, parsed.pose, verdict.message == 'approved',
+                         v.get('criteria', '')))
+    running.assert_alive()
+    elapsed = time.monotonic() - t0
+    failures = static_failures_batch(np.array([c[2] for c in to_check]).reshape(-1, 7))
+    for (i, topic, pose, approved, criteria), failed in zip(to_check, failures):
         if failed:
-            criteria = set(v.get('criteria', '').split(','))
-            if verdict.message == 'approved':
-                problems.append(f'{i} ({topic}): pose {parsed.pose.tolist()} fails {failed} '
+            criteria = set(criteria.split(','))
+            if approved:
+                problems.append(f'{i} ({topic}): pose {pose.tolist()} fails {failed} '
                                 'but was approved')
             elif not failed <= criteria and 'check_error' not in criteria:
                 problems.append(f'{i} ({topic}): fails {failed}, verdict criteria {criteria}')
-    running.assert_alive()
     # every approval verdict's setpoints reach the recorder
     approvals = verdict_kinds['approved']
     wait_until(lambda: len({r['stamp'] for r in approved_rows(running.recorded)
@@ -411,7 +444,8 @@ def run_fuzz(running, count, seed, base_sec):
             problems.append(f'traceback in {proc.log_path}')
     summary = {'sent': count, 'malformed': malformed, 'wellformed': wellformed,
                'per_topic': sent, 'verdicts': verdict_kinds,
-               'approved_setpoints': len(fuzz_rows)}
+               'approved_setpoints': len(fuzz_rows), 'commands_s': round(elapsed, 1),
+               'rate_hz': round(count / elapsed, 1) if elapsed > 0 else 0.0}
     print('fuzz summary:', summary)
     return summary, problems
 
