@@ -33,6 +33,7 @@ import time
 from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
 # The QoS of a draining subscription: reliable (only reliable writers match, so every loss is
 # the writer's, and DDS reports it) and a reader queue so deep that it never overflows (that
@@ -66,14 +67,21 @@ class DrainingSubscription:
                     where the RMW has none, sequence gaps while one publisher is matched
                     (`lost_source` 'sequence_gaps')
 
-    so received = handled + overload + waiting, and with `RECEIVE_QOS` every message a matched
+    Messages are taken serialised and deserialised only when handled: one discarded under
+    overload costs a take only. With `yield_to` (another draining subscription of the node,
+    e.g. the monitor's pose_to_check for its command-topic subscriptions), this one takes (and
+    counts) but handles nothing while the other has messages waiting: it never delays the
+    other's work by more than one handled message.
+
+    So received = handled + overload + waiting, and with `RECEIVE_QOS` every message a matched
     reliable writer published is in received or lost. Order is kept (oldest first); nothing
     is handled twice.
     """
 
     def __init__(self, node: Node, msg_type, topic: str, handler, qos=RECEIVE_QOS,
                  keep_newest: int = BACKLOG_KEEP_NEWEST, budget_s: float = BACKLOG_BUDGET_S,
-                 resume_period_s: float = 0.005):
+                 resume_period_s: float = 0.005,
+                 yield_to: 'DrainingSubscription | None' = None):
         self.received = 0
         self.overload = 0
         self.lost = 0
@@ -81,15 +89,18 @@ class DrainingSubscription:
         self._without_info = 0                  # taken since then by the executor (no info)
         self._single_publisher = False
         self._handler = handler
+        self._msg_type = msg_type
+        self._yield_to = yield_to
         self._budget_s = float(budget_s)
         self._queue = collections.deque(maxlen=int(keep_newest))
         try:
             self.subscription = node.create_subscription(
-                msg_type, topic, self._on_message, qos,
+                msg_type, topic, self._on_message, qos, raw=True,
                 event_callbacks=SubscriptionEventCallbacks(message_lost=self._on_lost))
             self.lost_source = 'message_lost'
         except UnsupportedEventTypeError:
-            self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos)
+            self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos,
+                                                         raw=True)
             self.lost_source = 'sequence_gaps'
         node.create_timer(resume_period_s, self._work)
 
@@ -136,6 +147,10 @@ class DrainingSubscription:
         self._work()
 
     def _work(self) -> None:
+        other = self._yield_to
+        if other is not None and other.waiting:
+            self._take_backlog()      # counted; handled once the other one has caught up
+            return
         deadline = time.monotonic() + self._budget_s
         if self.lost_source == 'sequence_gaps':
             single = self.subscription.get_publisher_count() == 1
@@ -145,7 +160,7 @@ class DrainingSubscription:
         self._take_backlog()
         queue = self._queue
         while queue:
-            self._handler(queue.popleft())
+            self._handler(deserialize_message(queue.popleft(), self._msg_type))
             if time.monotonic() > deadline:
                 return
             self._take_backlog()

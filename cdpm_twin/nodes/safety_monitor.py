@@ -275,13 +275,15 @@ class SafetyMonitor(Node):
         # approved pose, so skipping commands skips no part of the path
         self._pose_sub = DrainingSubscription(self, JointState, 'pose_to_check',
                                               self._on_pose_to_check, RECEIVE_QOS)
-        # the command topics, for 'rejected' verdicts: what does not fit is counted
-        # (unvalidated_overload) and gets no verdict here (nor is it ever approved)
+        # the command topics, for 'rejected' verdicts, after the checks (yield_to): what does
+        # not fit is counted (unvalidated_overload) and gets no verdict here (nor is it ever
+        # approved)
         self._command_subs = [
             DrainingSubscription(self, JointState, 'pose_command', self._on_pose_command,
-                                 RECEIVE_QOS),
+                                 RECEIVE_QOS, budget_s=0.01, yield_to=self._pose_sub),
             DrainingSubscription(self, PoseStamped, 'pose_command_6dof',
-                                 self._on_pose_command_6dof, RECEIVE_QOS)]
+                                 self._on_pose_command_6dof, RECEIVE_QOS, budget_s=0.01,
+                                 yield_to=self._pose_sub)]
         # One timer for staleness, the publisher watch and the periodic /diagnostics.
         tick = min(self._diagnostics_period_s, self._command_timeout_s / 4.0, 0.25)
         self.create_timer(tick, self._on_timer)
