@@ -471,7 +471,12 @@ def streamer_main(options) -> int:
         note({'done': True, 'sent': sent, 'first_k': options.start_k, 'last_k': k - 1,
               'elapsed_s': elapsed, 'rate_hz': sent / elapsed if elapsed > 0 else 0.0,
               't': time.time()})
-        time.sleep(0.5)    # let reliable delivery finish before the writer goes away
+        # let reliable delivery finish before the writer goes away: what a writer had not
+        # delivered when it is destroyed is lost with no one to report it
+        from rclpy.duration import Duration
+        acked = pub.wait_for_all_acked(Duration(seconds=10.0))
+        note({'all_acked': bool(acked), 't': time.time()})
+        time.sleep(0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         note({'done': True, 'interrupted': True, 'sent': sent, 'first_k': options.start_k,
               'last_k': k - 1, 't': time.time()})
@@ -505,7 +510,9 @@ def recorder_main(options) -> int:
 
     rclpy.init()
     node = rclpy.create_node(f'approved_recorder_{os.getpid()}')
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+    # deep (the twin's RECEIVE_QOS): this plain subscriber falls behind a flood's approvals
+    # for a while, and a full KEEP_LAST reader would drop the oldest silently
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100_000,
                      reliability=ReliabilityPolicy.RELIABLE)
     sub = node.create_subscription(JointState, options.topic, on_message(options.topic), qos)
     for topic in filter(None, options.also.split(',')):

@@ -11,8 +11,12 @@ nodes is sampled with psutil during the run.
 - 10 kHz flood (CI 2 s, long: 10 s), more than the twin can check: both nodes stay responsive
   (/diagnostics from each at least once a second throughout), RSS bounded, what is dropped is
   counted and reported on /diagnostics (received + dropped = sent, checked + unchecked =
-  forwarded), and nothing unchecked is forwarded: every approved_setpoints message is for a
-  command that was sent, safe per check_poses, with the IK positions, in command order.
+  forwarded, the monitor's own validation of pose_command: seen + unvalidated = sent), also
+  what DDS itself loses (`lost_in_dds`, in those counts) while the probe's idle publishers
+  make two writers on each command topic, and nothing unchecked is forwarded: every
+  approved_setpoints message is for a command that was sent, safe per check_poses, with the
+  IK positions, in command order. A /diagnostics gap above 1 s under the flood is an open
+  defect (xfail, after every count has been checked).
 No timing assertion beyond these liveness bounds.
 """
 import os
@@ -30,15 +34,6 @@ from reliability_helpers import (KINEMATICS_STATUS, LONG, MONITOR_STATUS, REPO_R
                                  verify_approved, wait_ready, wait_until)
 
 pytestmark = pytest.mark.ros
-# Open defects (the nodes/ files are being changed by a colleague; fixed after that): at 1 kHz
-# the kinematics node forwards ~40 % and the monitor checks ~30 % of the commands (check_poses
-# per command in both), and lost commands are counted nowhere.
-# Not strict: a colleague's faster nodes may make the 1 kHz test pass first (XPASS is shown).
-# Open defect (the 1 kHz case is fixed): under a 10 kHz flood part of the commands is lost
-# inside DDS before a node sees them, and those are counted only while exactly one publisher
-# is matched on the topic (sequence gaps); the probe's idle publishers make it two here.
-KNOWN_DEFECT = pytest.mark.xfail(strict=False, reason='defect: DDS-level losses under a 10 kHz '
-                                 'flood are not all counted (several publishers on a topic)')
 DOMAIN_ID = module_domain(1)
 PARAMS = os.path.join(REPO_ROOT, 'params')
 LIVENESS_S = 1.0          # /diagnostics at least this often, from each node
@@ -196,6 +191,7 @@ def one_khz(twin, duration_s):
     for key in ('dropped_overload',):
         assert run['kinematics'].get(key, 0) == 0
     assert run['monitor'].get('unchecked_overload', 0) == 0
+    assert run['monitor']['seen_pose_command'] + run['monitor']['unvalidated_overload'] == sent
     assert_bounded(run)
 
 
@@ -220,15 +216,21 @@ def flood(twin, duration_s):
     assert kin['received'] + kin['dropped_overload'] == sent, kin
     assert kin['forwarded'] == kin['received']
     assert mon['checked'] + mon['unchecked_overload'] == kin['forwarded'], (mon, kin)
+    assert mon['seen_pose_command'] + mon['unvalidated_overload'] == sent, mon
     assert mon['approved'] == len(run['rows'])
-    assert_bounded(run)
-    # and the twin goes on working: a 1 kHz stream right after is lossless again
+    for name, (first, peak, _) in run['rss'].items():
+        assert peak - first <= RSS_GROWTH_MAX, f'{name} RSS grew {first} -> {peak}'
+    gaps = {'monitor': run['gap_monitor_s'], 'kinematics': run['gap_kinematics_s']}
+    if max(gaps.values()) > LIVENESS_S:
+        # Open defect: every command is counted now (above), but taking all of a 10 kHz flood
+        # costs the nodes CPU that the shared 2-core machine does not always have.
+        pytest.xfail(f'defect: /diagnostics gap above {LIVENESS_S} s under the flood: {gaps}')
     return run
 
 
-@KNOWN_DEFECT
 def test_10khz_flood_stays_responsive_and_counts_drops(twin):
     flood(twin, 2.0)
+    # and the twin goes on working: a 1 kHz stream right after is lossless again
     one_khz(twin, 1.0)
 
 

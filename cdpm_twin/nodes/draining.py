@@ -30,7 +30,8 @@ from __future__ import annotations
 import collections
 import time
 
-from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
+from rclpy.event_handler import (QoSSubscriptionEventType, SubscriptionEventCallbacks,
+                                 UnsupportedEventTypeError)
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -85,6 +86,8 @@ class DrainingSubscription:
         self.received = 0
         self.overload = 0
         self.lost = 0
+        self._lost_total = 0                    # the message_lost event's total_count
+        self._lost_event = None
         self._last_sequence: int | None = None   # of the last taken message with its info
         self._without_info = 0                  # taken since then by the executor (no info)
         self._single_publisher = False
@@ -98,18 +101,44 @@ class DrainingSubscription:
                 msg_type, topic, self._on_message, qos, raw=True,
                 event_callbacks=SubscriptionEventCallbacks(message_lost=self._on_lost))
             self.lost_source = 'message_lost'
+            self._lost_event = next(
+                (getattr(h, '_EventHandler__event', None) for h in self.subscription.event_handlers
+                 if h.event_type == QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST),
+                None)
         except UnsupportedEventTypeError:
             self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos,
                                                          raw=True)
             self.lost_source = 'sequence_gaps'
-        node.create_timer(resume_period_s, self._work)
+        node.create_timer(resume_period_s, self._on_timer)
 
     @property
     def waiting(self) -> int:
         return len(self._queue)
 
     def _on_lost(self, info) -> None:
-        self.lost += int(info.total_count_change)
+        self._note_lost(int(info.total_count))
+
+    def _note_lost(self, total: int) -> None:
+        # the cumulative count: the executor's callback and the timer's poll may both see it
+        if total > self._lost_total:
+            self.lost += total - self._lost_total
+            self._lost_total = total
+
+    def _poll_lost(self) -> None:
+        # The EventsExecutor of rclpy 7.1.6 does not always run the event's callback for the
+        # last losses (measured: a few hundred of a flood counted nowhere), so the timer takes
+        # the event itself too.
+        event = self._lost_event
+        if event is None:
+            return
+        with event:
+            info = event.take_event()
+        if info is not None:
+            self._note_lost(int(info.total_count))
+
+    def _on_timer(self) -> None:
+        self._poll_lost()
+        self._work()
 
     def _put(self, msg) -> None:
         self.received += 1

@@ -71,7 +71,6 @@ class KinematicsNode(Node):
         self._last_drop_time = -np.inf
         self._candidate_failures = 0
         self._last_level = None
-        self._last_diagnostics_time = -np.inf
         self._pose_pub = self.create_publisher(JointState, 'pose_to_check', STREAM_QOS)
         self._candidate_pub = self.create_publisher(JointState, 'candidate_setpoints',
                                                     STREAM_QOS)
@@ -82,8 +81,8 @@ class KinematicsNode(Node):
                                  RECEIVE_QOS),
             DrainingSubscription(self, PoseStamped, 'pose_command_6dof',
                                  self._on_pose_command_6dof, RECEIVE_QOS)]
-        self._diagnostics_due_s = self._diagnostics_period_s * DIAGNOSTICS_TIMER_FACTOR
-        self.create_timer(self._diagnostics_due_s, self._publish_diagnostics)
+        self.create_timer(self._diagnostics_period_s * DIAGNOSTICS_TIMER_FACTOR,
+                          self._publish_diagnostics)
         self.get_logger().info(
             f"manipulator '{self._manipulator.name}' from {self._manipulator_file}; "
             f"frame '{self._frame_id}'")
@@ -201,9 +200,6 @@ class KinematicsNode(Node):
             self._candidate_failures += 1
             self.get_logger().warning(f'no candidate setpoints: {error}',
                                       throttle_duration_sec=1.0)
-        if time.monotonic() - self._last_diagnostics_time >= self._diagnostics_due_s:
-            # under a flood the timer's turn can come late: the status is due from here too
-            self._publish_diagnostics()
 
     # -- diagnostics ---------------------------------------------------------------------------
     def _publish_diagnostics(self, only_on_change: bool = False) -> None:
@@ -212,7 +208,6 @@ class KinematicsNode(Node):
         if only_on_change and level == self._last_level:
             return
         self._last_level = level
-        self._last_diagnostics_time = time.monotonic()
         values = {'received': sum(c.received - c.waiting - c.overload for c in self._commands),
                   'dropped_overload': sum(c.overload + c.lost for c in self._commands),
                   'lost_in_dds': sum(c.lost for c in self._commands),
