@@ -515,6 +515,14 @@ def recorder_main(options) -> int:
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100_000,
                      reliability=ReliabilityPolicy.RELIABLE)
     sub = node.create_subscription(JointState, options.topic, on_message(options.topic), qos)
+    # what the twin's writer overwrote before this slow subscriber acknowledged it (DDS reports
+    # it as lost): written as {'lost': total} rows, so that a test can tell it from a gap
+    from rclpy.event_handler import QoSSubscriptionEventType
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    with sub.handle:
+        lost_event = _rclpy.EventHandle(sub.handle,
+                                        QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST)
+    lost_total = 0
     for topic in filter(None, options.also.split(',')):
         node.create_subscription(JointState, topic, on_message(topic), qos)
     executor = SingleThreadedExecutor()
@@ -535,6 +543,11 @@ def recorder_main(options) -> int:
                     buffer.append(json.dumps({'publishers': count, 't': time.time()}))
                     if count >= 1:
                         buffer.append(json.dumps({'ready': True, 't': time.time()}))
+                with lost_event:
+                    info = lost_event.take_event()
+                if info is not None and int(info.total_count) > lost_total:
+                    lost_total = int(info.total_count)
+                    buffer.append(json.dumps({'lost': lost_total, 't': time.time()}))
                 if buffer:
                     out.write('\n'.join(buffer) + '\n')
                     out.flush()

@@ -55,6 +55,7 @@ class Twin:
         self.probe = LightProbe(f'load_probe_{os.getpid()}', DOMAIN_ID, verdicts=False)
         self.runs = 0
         self.next_k = 0
+        self.recorder_lost = 0     # the recorder's lost total after the last run
 
     def start(self):
         wait_until(lambda: self.probe.pose_pub.get_subscription_count() >= 2
@@ -119,8 +120,12 @@ class Twin:
         kinematics_times = [t for t, _ in self.probe.statuses(KINEMATICS_STATUS, t_start)]
         delta_m = {k: m1.get(k, 0) - m0.get(k, 0) for k in m1}
         delta_k = {k: k1.get(k, 0) - k0.get(k, 0) for k in k1}
+        lost_total = max([r['lost'] for r in read_jsonl(self.approved_path) if 'lost' in r],
+                         default=0)
+        recorder_lost, self.recorder_lost = lost_total - self.recorder_lost, lost_total
         return {'code': code, 'start_k': start_k, 'sent': sent, 'summary': summary,
                 'rows': rows, 'monitor': delta_m, 'kinematics': delta_k,
+                'recorder_lost': recorder_lost,
                 'rss': {n: (v[0], max(v), v[-1]) for n, v in rss.items() if v},
                 'gap_monitor_s': diagnostics_gaps(monitor_times, t_start, t_end),
                 'gap_kinematics_s': diagnostics_gaps(kinematics_times, t_start, t_end)}
@@ -160,6 +165,7 @@ def check_forwarded(run):
 def report(name, run):
     figures = {k: run[k] for k in ('sent', 'gap_monitor_s', 'gap_kinematics_s')}
     figures['approved'] = len(run['rows'])
+    figures['recorder_lost'] = run['recorder_lost']
     figures['rate_hz'] = round(run['summary'].get('rate_hz', 0.0), 1)
     figures['rss_mib'] = {n: [round(x / 2**20, 1) for x in v] for n, v in run['rss'].items()}
     figures['monitor'] = run['monitor']
@@ -217,7 +223,10 @@ def flood(twin, duration_s):
     assert kin['forwarded'] == kin['received']
     assert mon['checked'] + mon['unchecked_overload'] == kin['forwarded'], (mon, kin)
     assert mon['seen_pose_command'] + mon['unvalidated_overload'] == sent, mon
-    assert mon['approved'] == len(run['rows'])
+    # the test's recorder is a plain subscriber: what the monitor's writer overwrote before
+    # the recorder acknowledged it, DDS reports to the recorder as lost
+    lost = run['recorder_lost']
+    assert len(run['rows']) <= mon['approved'] <= len(run['rows']) + lost, (mon, lost)
     for name, (first, peak, _) in run['rss'].items():
         assert peak - first <= RSS_GROWTH_MAX, f'{name} RSS grew {first} -> {peak}'
     gaps = {'monitor': run['gap_monitor_s'], 'kinematics': run['gap_kinematics_s']}
