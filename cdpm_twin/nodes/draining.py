@@ -39,7 +39,7 @@ from rclpy.serialization import deserialize_message
 # The QoS of a draining subscription: reliable (only reliable writers match, so every loss is
 # the writer's, and DDS reports it) and a reader queue so deep that it never overflows (that
 # would be silent): 10 s of a 10 kHz flood that the process takes nothing of. (KEEP_ALL was
-# measured to lose ~5 % uncounted when the process took nothing for 1.5 s of a 10 kHz flood.)
+# measured to lose 5-7 % uncounted when the process took nothing for 1.5 s of a 10 kHz flood.)
 RECEIVE_DEPTH = 100_000
 RECEIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECEIVE_DEPTH,
                          reliability=ReliabilityPolicy.RELIABLE)
