@@ -6,9 +6,9 @@ Used by the kinematics node (pose_command, pose_command_6dof) and the safety mon
 Where a command can be lost between a publisher and the handler, and how each loss is counted:
 
 - the reader's DDS queue: a KEEP_LAST reader queue that is full drops its oldest sample silently
-  (DDS reports it nowhere). So the subscriptions here are KEEP_ALL (`RECEIVE_QOS`): a reliable
-  KEEP_ALL reader never discards a sample it has accepted, and one it cannot accept (resource
-  limits) it does not acknowledge, so that the writer sends it again;
+  (DDS reports it nowhere). So the subscriptions here have a reader queue of 100,000
+  (`RECEIVE_QOS`), which a process that takes its backlog does not fill (it would take 10 s of
+  a 10 kHz flood during which the process takes nothing);
 - the writer's history: a reliable KEEP_LAST writer (a command publisher's own QoS, e.g. the
   depth 100 of STREAM_QOS) that publishes faster than the reader acknowledges overwrites
   unacknowledged samples and tells the reader so (a GAP). DDS reports these to the reader as
@@ -23,7 +23,9 @@ is matched (the message info names no publisher; with two, the numbers interleav
 
 Measured with rclpy 7.1.6 / Fast DDS 2.14 (rmw_fastrtps_cpp), a 10 kHz stream into a subscriber
 that stalls for 50-200 ms at a time, an idle second publisher on the topic: taken + lost = sent
-exactly; with a KEEP_LAST 100 reader instead, ~15-30 % vanished with no event at all.
+exactly; with a KEEP_LAST 100 reader instead, ~15-30 % vanished with no event at all; with
+KEEP_ALL 5-7 % when it stalled for 1.5 s. In the nodes (test_load.py, 10 kHz for 2 s, two
+publishers on each command topic): received + overload + lost = 20,001 sent in 8 of 8 floods.
 """
 from __future__ import annotations
 
