@@ -268,6 +268,7 @@ class LightProbe:
         self.node = rclpy.create_node(name, context=self.context)
         self.lock = threading.Condition()
         self.verdicts: list = []
+        self._verdict_by_stamp: dict = {}     # stamp text -> the latest verdict for it
         self.diagnostics: list = []
         self.pose_pub = self.node.create_publisher(JointState, 'pose_command', STREAM_QOS)
         self.pose6_pub = self.node.create_publisher(PoseStamped, 'pose_command_6dof',
@@ -281,8 +282,8 @@ class LightProbe:
             latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                                  reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            self.node.create_subscription(DiagnosticStatus, 'verdict',
-                                          self._store(self.verdicts), latched)
+            self.node.create_subscription(DiagnosticStatus, 'verdict', self._store_verdict,
+                                          latched)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -300,6 +301,14 @@ class LightProbe:
                 target.append((time.monotonic(), msg))
                 self.lock.notify_all()
         return callback
+
+    def _store_verdict(self, msg):
+        stamp = next((kv.value for kv in msg.values if kv.key == 'stamp'), None)
+        with self.lock:
+            self.verdicts.append((time.monotonic(), msg))
+            if stamp is not None:
+                self._verdict_by_stamp[stamp] = msg
+            self.lock.notify_all()
 
     def close(self):
         import rclpy
@@ -345,10 +354,10 @@ class LightProbe:
         return self.wait_for(found, timeout, f'status {name!r}')
 
     def verdict_for(self, key: str):
-        for _, v in reversed(self.verdicts):
-            if values(v).get('stamp') == key:
-                return v
-        return None
+        """The latest verdict for stamp text `key`, or None (a dict look-up: a fuzz run of
+        100,000 commands must not scan every verdict per command)."""
+        with self.lock:
+            return self._verdict_by_stamp.get(key)
 
     def wait_verdict(self, key: str, timeout: float = 5.0):
         return self.wait_for(lambda: self.verdict_for(key), timeout, f'verdict for {key}')
@@ -462,7 +471,12 @@ def streamer_main(options) -> int:
         note({'done': True, 'sent': sent, 'first_k': options.start_k, 'last_k': k - 1,
               'elapsed_s': elapsed, 'rate_hz': sent / elapsed if elapsed > 0 else 0.0,
               't': time.time()})
-        time.sleep(0.5)    # let reliable delivery finish before the writer goes away
+        # let reliable delivery finish before the writer goes away: what a writer had not
+        # delivered when it is destroyed is lost with no one to report it
+        from rclpy.duration import Duration
+        acked = pub.wait_for_all_acked(Duration(seconds=10.0))
+        note({'all_acked': bool(acked), 't': time.time()})
+        time.sleep(0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         note({'done': True, 'interrupted': True, 'sent': sent, 'first_k': options.start_k,
               'last_k': k - 1, 't': time.time()})
@@ -496,9 +510,19 @@ def recorder_main(options) -> int:
 
     rclpy.init()
     node = rclpy.create_node(f'approved_recorder_{os.getpid()}')
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+    # deep (the twin's RECEIVE_QOS): this plain subscriber falls behind a flood's approvals
+    # for a while, and a full KEEP_LAST reader would drop the oldest silently
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100_000,
                      reliability=ReliabilityPolicy.RELIABLE)
     sub = node.create_subscription(JointState, options.topic, on_message(options.topic), qos)
+    # what the twin's writer overwrote before this slow subscriber acknowledged it (DDS reports
+    # it as lost): written as {'lost': total} rows, so that a test can tell it from a gap
+    from rclpy.event_handler import QoSSubscriptionEventType
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    with sub.handle:
+        lost_event = _rclpy.EventHandle(sub.handle,
+                                        QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST)
+    lost_total = 0
     for topic in filter(None, options.also.split(',')):
         node.create_subscription(JointState, topic, on_message(topic), qos)
     executor = SingleThreadedExecutor()
@@ -519,6 +543,11 @@ def recorder_main(options) -> int:
                     buffer.append(json.dumps({'publishers': count, 't': time.time()}))
                     if count >= 1:
                         buffer.append(json.dumps({'ready': True, 't': time.time()}))
+                with lost_event:
+                    info = lost_event.take_event()
+                if info is not None and int(info.total_count) > lost_total:
+                    lost_total = int(info.total_count)
+                    buffer.append(json.dumps({'lost': lost_total, 't': time.time()}))
                 if buffer:
                     out.write('\n'.join(buffer) + '\n')
                     out.flush()
