@@ -254,7 +254,9 @@ def recorder_main(argv) -> int:
     from cdpm_twin.model.manipulator import thesis_manipulator
     from cdpm_twin.model.safety import check_poses, load_thresholds
     from cdpm_twin.nodes.messages import actuator_names, parse_setpoints, stamp_text
-    from cdpm_twin.nodes.safety_monitor import STREAM_QOS
+    # a deep reader queue: this recorder checks each message with numpy (~1 ms) and falls
+    # behind a burst; a KEEP_LAST 100 reader would drop the oldest silently (msg_docs/topics.md)
+    from cdpm_twin.nodes.draining import RECEIVE_QOS
 
     with open(options.expected, encoding='utf-8') as stream:
         expected = json.load(stream)
@@ -308,7 +310,7 @@ def recorder_main(argv) -> int:
 
     rclpy.init()
     node = rclpy.create_node('approved_setpoints_recorder')
-    sub = node.create_subscription(JointState, 'approved_setpoints', on_message, STREAM_QOS)
+    sub = node.create_subscription(JointState, 'approved_setpoints', on_message, RECEIVE_QOS)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     ready_written = False
