@@ -1090,6 +1090,8 @@ class FastChecker:
         self._pairs = np.stack([model.pair_first, model.pair_second], axis=1).astype(np.int64)
         self._rsum = np.array(model.pair_radius_sum_m, dtype=float)
         self.width = O_CLEAR + len(self.pair_names)
+        self.sweeps = 7             # fixed Jacobi sweeps of the SIMD kernel
+        self.last_redo_count = 0
 
     # -- one pose ---------------------------------------------------------------------------
     def check_row(self, pose) -> np.ndarray:
@@ -1110,14 +1112,45 @@ class FastChecker:
         return FastResult(row, self.thresholds)
 
     # -- batches ----------------------------------------------------------------------------
-    def check_rows(self, poses) -> np.ndarray:
-        """Packed rows (P, width) of poses (P, 7), reference fallback applied."""
+    # batches of at least this many poses go through the across-poses SIMD kernel
+    SIMD_MIN_POSES = 32
+
+    def check_rows(self, poses, kernel: str = 'auto') -> np.ndarray:
+        """Packed rows (P, width) of poses (P, 7), reference fallback applied.
+
+        kernel: 'simd' (`batch_check`: blocks of poses, vectorised across poses; the rare
+        pose it cannot prove equal to the per-pose result is recomputed per pose),
+        'per_pose' (the per-pose kernel in a loop), or 'auto' (simd from SIMD_MIN_POSES
+        poses on). The figures agree to ~1e-15, not bit for bit. `last_redo_count`: poses
+        the SIMD kernel handed to the per-pose kernel in the last call."""
         poses = np.ascontiguousarray(poses, dtype=np.float64)
         if poses.ndim != 2 or poses.shape[1] != 7:
             raise ValueError(f'poses: expected shape (P, 7), got {poses.shape}')
-        rows = np.empty((poses.shape[0], self.width))
-        kernel = check_many if _serial(poses.shape[0]) else check_many_parallel
-        bad = kernel(poses, self._geo, self._segs, self._pairs, self._rsum, rows)
+        if kernel not in ('auto', 'simd', 'per_pose'):
+            raise ValueError(f"kernel: 'auto', 'simd' or 'per_pose', got {kernel!r}")
+        count = poses.shape[0]
+        rows = np.empty((count, self.width))
+        args = (poses, self._geo, self._segs, self._pairs, self._rsum, rows)
+        self.last_redo_count = 0
+        if kernel == 'simd' or (kernel == 'auto' and count >= self.SIMD_MIN_POSES):
+            from . import batch_check
+            redo = np.zeros(count, dtype=np.uint8)
+            if _serial(count):
+                bad, _n = batch_check.check_rows_simd(*args, redo, self.sweeps,
+                                                     batch_check.STAGE_OUTPUT)
+            else:
+                bad, _n = batch_check.check_rows_simd_parallel(*args, redo, self.sweeps)
+            if bad < 0:
+                again = np.flatnonzero(redo)
+                self.last_redo_count = int(again.size)
+                if again.size:
+                    sub = np.empty((again.size, self.width))
+                    check_many(poses[again], self._geo, self._segs, self._pairs,
+                               self._rsum, sub)
+                    rows[again] = sub
+        else:
+            run = check_many if _serial(count) else check_many_parallel
+            bad = run(*args)
         if bad >= 0:
             raise ValueError(f'poses: contains NaN or inf (first at pose {bad})')
         fallback = np.flatnonzero(rows[:, O_FALLBACK] != 0.0)
@@ -1208,6 +1241,7 @@ def warm_up(manipulator: Manipulator | None = None) -> float:
     pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
     checker.check(pose)
     checker.check_rows(pose[None])
+    checker.check_rows(np.repeat(pose[None], checker.SIMD_MIN_POSES, axis=0))
     checker.safe_batch(pose[None])
     checker.safe(pose)
     return time.perf_counter() - start

@@ -1,0 +1,797 @@
+"""The full safety check of `fast_check`, vectorised ACROSS poses: blocks of `LANES` poses.
+
+`check_rows_simd(poses, geo, segs, pairs, rsum, rows, redo, sweeps)` fills the same packed
+rows (layout `fast_check.ROW_FIELDS`, clearances from O_CLEAR on) as `fast_check.check_many`
+for poses (P, 7) [x, y, z in m, CS1; phi_x, phi_y, phi_z in rad; s23 in m], but each stage
+runs over a block of LANES poses in structure-of-arrays form (the last index of every work
+array is the pose of the block), innermost loops over the poses, branch-free (selects
+instead of ifs), fixed trip counts, so that LLVM turns every stage into AVX2/AVX-512 code.
+
+The figures are those of the per-pose kernel (same definitions and tolerances); where the
+per-pose kernel branches on data, this one computes a fixed amount of work and *proves*
+afterwards that the branch-free result is the one the per-pose / numpy code would give. A
+pose whose proof fails is marked in `redo` and recomputed by the per-pose kernel
+(`fast_check.check_many`) by the caller (FastChecker.check_rows); the count is reported.
+The rare cases:
+
+- one-sided Jacobi on T (sigma(J)): `sweeps` fixed sweeps, then one test pass: a pose where
+  some pair still has |cos| > 1e-15 (not converged) is redone;
+- rank(A) / noise band of the margin not decided by sigma_1(T) / sigma_7(T) (interlacing
+  bounds of fast_check): redone (the per-pose kernel runs R's own Jacobi, or flags rank < 6);
+- a zero null-space row (|n_k| <= 1e-10 max |n_k|), a zero Householder column: redone;
+- tension polygon: computed exactly (not from the tolerance-included candidate vertices):
+  each of the 16 boundary lines is clipped by the 14 other half-planes (1-D, branch-free),
+  its surviving interval is an edge, and the area centroid follows from Green's theorem over
+  the edges (no angle sort). This equals numpy's polygon (hull of the candidates inside the
+  slabs widened by tol = 1e-9 max(1, |lo|, |hi|)) unless some candidate vertex lies outside
+  the exact polygon by less than 2 tol, two lines are nearly parallel (|sin| <= 1e-6), or
+  the polygon is nearly degenerate (2 area <= 1e-9 extent^2): such poses are redone.
+
+Rounding differs from the per-pose kernel in the last bits (reciprocals multiplied instead
+of divisions, other but equivalent formulas); agreement with numpy stays ~1e-15
+(test/test_batch_check.py holds it to 1e-12).
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .fast_check import (_BOUND_SLACK, _CONSTRAINT_TOLERANCE, _JACOBI_TOLERANCE2,
+                         _MARGIN_NOISE, _ORDER_7, _RANK_TOLERANCE, _ZERO_ROW_TOLERANCE,
+                         BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_LIMIT, BIT_WRENCH,
+                         G_AXIS, G_COLUMN, G_COM2, G_COM3, G_EXT, G_FRAME, G_GRAV, G_LMAX,
+                         G_LMIN, G_LOCAL, G_MASS2, G_MASS3, G_SMAX, G_SMIN, G_THR_CLEAR,
+                         G_THR_FC, G_THR_SIGMA, G_TMAX, G_TMIN, G_UPPER, O_BITS, O_CLEAR,
+                         O_COND, O_FALLBACK, O_FEASIBLE, O_LENGTH_OK, O_MARGIN, O_MIN_CLEAR,
+                         O_Q, O_RANK, O_SIGMA, O_STROKE_OK, O_TAU, O_ZETA)
+
+__all__ = ['LANES', 'DEFAULT_SWEEPS', 'check_rows_simd']
+
+# Poses per block. 16: LLVM vectorises the lane loops (4 x ymm); with 8 it unrolls them
+# completely first and the SLP vectoriser then gives up (measured).
+LANES = 16
+# Jacobi sweeps for sigma(J) (random poses converge in <= 6; see test_batch_check.py)
+DEFAULT_SWEEPS = 7
+# Near-parallel null-space rows: |det| <= this |n_a| |n_b| is redone per pose (numpy's own
+# parallel threshold is 1e-12).
+_PARALLEL_REDO = 1e-6
+_DEGENERATE_REDO = 1e-9
+
+_JIT = dict(cache=True, fastmath=False, error_model='numpy', boundscheck=False, nogil=True)
+_L = LANES
+
+# Sorting network for 8 keys (19 comparators, Knuth 5.3.4), checked by the 0-1 principle
+# in test_batch_check.py.
+SORT8 = np.array([(0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7),
+                  (0, 1), (2, 3), (4, 5), (6, 7), (2, 4), (3, 5), (1, 4), (3, 6),
+                  (1, 2), (3, 4), (5, 6)], dtype=np.int64)
+
+# Stage numbers (for `upto`, the per-stage cost measurement of the benchmark).
+STAGE_KINEMATICS, STAGE_CLEARANCE, STAGE_QR, STAGE_JACOBI, STAGE_MARGIN, STAGE_TENSION, \
+    STAGE_OUTPUT = range(1, 8)
+
+
+# ---------------------------------------------------------------------------------------------
+# Work arrays of one block (last index: the pose of the block).
+
+@numba.njit(**_JIT)
+def _make_block(n_caps, n_pairs, width):
+    f = np.empty
+    return (f((7, _L)),            # 0 poses of the block
+            f((12, _L)),           # 1 R (row-major) and R u23
+            f((n_caps, 8, _L)),    # 2 capsules: start (3), direction (3), |u|^2, 1/|u|^2
+            f((8, 3, _L)),         # 3 b_i
+            f((8, 3, _L)),         # 4 u_i
+            f((8, 6, _L)),         # 5 A^T, then [R; 0]
+            f((8, 8, _L)),         # 6 Q
+            f((8, _L)),            # 7 column 6 of J / Householder vector
+            f((7, 8, _L)),         # 8 Jacobi columns of T
+            f((8, _L)),            # 9 Jacobi squared norms
+            f((16, _L)),           # 10 lane scalars
+            f((width, _L)),        # 11 the rows of the block, transposed
+            f((8, 3, _L)),         # 12 null rows: x, y, sort key
+            f((6, _L)),            # 13 wrench
+            f((8, _L)),            # 14 tensions
+            f((16, 5, _L)),        # 15 polygon edges: start (2), end (2), valid
+            f((8, 8, _L)),         # 16 1 / det(n_k, n_j)
+            f((8, _L)),            # 17 lo
+            f((8, _L)),            # 18 hi
+            f((8, _L)))            # 19 redo flags (1.0 = redo per pose) and misc
+
+
+# ---------------------------------------------------------------------------------------------
+# Stages
+
+@numba.njit(**_JIT)
+def _kinematics(P, geo, segs, rot, caps, offs, units, M, col6, RT):
+    """IK (q, limit flags) into RT, capsule segments, b_i, u_i, A^T, column 6 of J."""
+    for l in range(_L):     # trigonometry: scalar calls (no vector libm here)
+        cx, cy, cz = math.cos(P[3, l]), math.cos(P[4, l]), math.cos(P[5, l])
+        sx, sy, sz = math.sin(P[3, l]), math.sin(P[4, l]), math.sin(P[5, l])
+        rot[0, l] = cy * cz
+        rot[1, l] = -cy * sz
+        rot[2, l] = sy
+        rot[3, l] = cx * sz + sx * sy * cz
+        rot[4, l] = cx * cz - sx * sy * sz
+        rot[5, l] = -sx * cy
+        rot[6, l] = sx * sz - cx * sy * cz
+        rot[7, l] = sx * cz + cx * sy * sz
+        rot[8, l] = cx * cy
+    ax23, ay23, az23 = geo[G_AXIS], geo[G_AXIS + 1], geo[G_AXIS + 2]
+    for l in range(_L):
+        rot[9, l] = rot[0, l] * ax23 + rot[1, l] * ay23 + rot[2, l] * az23
+        rot[10, l] = rot[3, l] * ax23 + rot[4, l] * ay23 + rot[5, l] * az23
+        rot[11, l] = rot[6, l] * ax23 + rot[7, l] * ay23 + rot[8, l] * az23
+    lmin, lmax = geo[G_LMIN], geo[G_LMAX]
+    for k in range(8):
+        up = geo[G_UPPER + k]
+        l0x, l0y, l0z = geo[G_LOCAL + 3 * k], geo[G_LOCAL + 3 * k + 1], geo[G_LOCAL + 3 * k + 2]
+        fx, fy, fz = geo[G_FRAME + 3 * k], geo[G_FRAME + 3 * k + 1], geo[G_FRAME + 3 * k + 2]
+        for l in range(_L):
+            s23 = P[6, l]
+            lx = l0x + s23 * ax23 * up
+            ly = l0y + s23 * ay23 * up
+            lz = l0z + s23 * az23 * up
+            bx = rot[0, l] * lx + rot[1, l] * ly + rot[2, l] * lz
+            by = rot[3, l] * lx + rot[4, l] * ly + rot[5, l] * lz
+            bz = rot[6, l] * lx + rot[7, l] * ly + rot[8, l] * lz
+            offs[k, 0, l] = bx
+            offs[k, 1, l] = by
+            offs[k, 2, l] = bz
+            px, py, pz = P[0, l] + bx, P[1, l] + by, P[2, l] + bz      # anchor B_k
+            vx, vy, vz = fx - px, fy - py, fz - pz
+            length = math.sqrt(vx * vx + vy * vy + vz * vz)
+            inv = 1.0 / (length if length > 0.0 else 1.0)
+            inv = inv if length > 0.0 else 0.0
+            ux, uy, uz = vx * inv, vy * inv, vz * inv
+            units[k, 0, l] = ux
+            units[k, 1, l] = uy
+            units[k, 2, l] = uz
+            RT[O_Q + k, l] = length
+            RT[O_LENGTH_OK + k, l] = 1.0 if (length >= lmin and length <= lmax) else 0.0
+            caps[k, 0, l] = fx                  # cable k: frame point -> anchor
+            caps[k, 1, l] = fy
+            caps[k, 2, l] = fz
+            caps[k, 3, l] = px - fx
+            caps[k, 4, l] = py - fy
+            caps[k, 5, l] = pz - fz
+            M[k, 0, l] = -ux                    # row k of A^T: -[u; b x u]
+            M[k, 1, l] = -uy
+            M[k, 2, l] = -uz
+            M[k, 3, l] = -(by * uz - bz * uy)
+            M[k, 4, l] = -(bz * ux - bx * uz)
+            M[k, 5, l] = -(bx * uy - by * ux)
+            col6[k, l] = -(ux * rot[9, l] + uy * rot[10, l] + uz * rot[11, l]) * up
+    smin, smax = geo[G_SMIN], geo[G_SMAX]
+    for l in range(_L):
+        s23 = P[6, l]
+        RT[O_Q + 8, l] = s23
+        RT[O_STROKE_OK, l] = 1.0 if (s23 >= smin and s23 <= smax) else 0.0
+    nseg = segs.shape[0]
+    for s in range(nseg):       # platform segments between anchors a -> b
+        a, b = segs[s, 0], segs[s, 1]
+        for l in range(_L):
+            for c in range(3):
+                start = caps[a, c, l] + caps[a, 3 + c, l]
+                caps[8 + s, c, l] = start
+                caps[8 + s, 3 + c, l] = (caps[b, c, l] + caps[b, 3 + c, l]) - start
+    col = geo[G_COLUMN]
+    last = 8 + nseg
+    for l in range(_L):         # the column: O2 -> O2 + L u23
+        caps[last, 0, l] = P[0, l]
+        caps[last, 1, l] = P[1, l]
+        caps[last, 2, l] = P[2, l]
+        caps[last, 3, l] = col * rot[9, l]
+        caps[last, 4, l] = col * rot[10, l]
+        caps[last, 5, l] = col * rot[11, l]
+    for c in range(last + 1):
+        for l in range(_L):
+            ux, uy, uz = caps[c, 3, l], caps[c, 4, l], caps[c, 5, l]
+            uu = ux * ux + uy * uy + uz * uz
+            caps[c, 6, l] = uu
+            caps[c, 7, l] = 1.0 / (uu if uu > 0.0 else 1.0) if uu > 0.0 else 0.0
+
+
+@numba.njit(**_JIT)
+def _clearances(caps, pairs, rsum, RT, tmp):
+    """eps of every pair (segment distance minus radius sum, m) into RT, and the smallest.
+    segments.segment_distance_kernel's five candidates, written with the dot products of
+    the two directions (reciprocals of |u|^2, |v|^2 per capsule, one division per pair)."""
+    n = pairs.shape[0]
+    for p in range(n):
+        i = pairs[p, 0]
+        j = pairs[p, 1]
+        r = rsum[p]
+        for l in range(_L):
+            ax, ay, az = caps[i, 0, l], caps[i, 1, l], caps[i, 2, l]
+            ux, uy, uz = caps[i, 3, l], caps[i, 4, l], caps[i, 5, l]
+            iuu = caps[i, 7, l]
+            cx, cy, cz = caps[j, 0, l], caps[j, 1, l], caps[j, 2, l]
+            vx, vy, vz = caps[j, 3, l], caps[j, 4, l], caps[j, 5, l]
+            ivv = caps[j, 7, l]
+            wx, wy, wz = cx - ax, cy - ay, cz - az
+            uv = ux * vx + uy * vy + uz * vz
+            wv = wx * vx + wy * vy + wz * vz
+            wu = wx * ux + wy * uy + wz * uz
+            # end points of one segment projected onto the other
+            t = min(max(-wv * ivv, 0.0), 1.0)
+            dx, dy, dz = wx + t * vx, wy + t * vy, wz + t * vz
+            best = dx * dx + dy * dy + dz * dz
+            t = min(max((uv - wv) * ivv, 0.0), 1.0)
+            dx, dy, dz = wx + t * vx - ux, wy + t * vy - uy, wz + t * vz - uz
+            best = min(best, dx * dx + dy * dy + dz * dz)
+            s = min(max(wu * iuu, 0.0), 1.0)
+            dx, dy, dz = wx - s * ux, wy - s * uy, wz - s * uz
+            best = min(best, dx * dx + dy * dy + dz * dz)
+            s = min(max((wu + uv) * iuu, 0.0), 1.0)
+            dx, dy, dz = wx + vx - s * ux, wy + vy - s * uy, wz + vz - s * uz
+            best = min(best, dx * dx + dy * dy + dz * dz)
+            # the closest points of the two lines, clamped and projected back
+            nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+            mx, my, mz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
+            nn = nx * nx + ny * ny + nz * nz
+            mn = mx * nx + my * ny + mz * nz
+            s = mn / (nn if nn > 0.0 else 1.0)
+            s = min(max(s if nn > 0.0 else 0.0, 0.0), 1.0)
+            t = min(max((s * uv - wv) * ivv, 0.0), 1.0)
+            s = min(max((wu + t * uv) * iuu, 0.0), 1.0)
+            dx, dy, dz = wx + t * vx - s * ux, wy + t * vy - s * uy, wz + t * vz - s * uz
+            best = min(best, dx * dx + dy * dy + dz * dz)
+            RT[O_CLEAR + p, l] = math.sqrt(best) - r
+    for l in range(_L):
+        tmp[l] = np.inf
+    for p in range(n):
+        for l in range(_L):
+            tmp[l] = min(tmp[l], RT[O_CLEAR + p, l])
+    for l in range(_L):
+        RT[O_MIN_CLEAR, l] = tmp[l]
+
+
+@numba.njit(**_JIT)
+def _qr(M, Q, v, S, redo):
+    """Householder QR of A^T (8 x 6) per pose: M becomes [R; 0], Q (8 x 8) orthogonal with
+    A^T = Q [R; 0] (fast_check._householder_qr_8x6, branch-free). A zero column -> redo."""
+    for i in range(8):
+        for j in range(8):
+            for l in range(_L):
+                Q[i, j, l] = 1.0 if i == j else 0.0
+    for k in range(6):
+        for l in range(_L):
+            S[0, l] = 0.0
+        for i in range(k + 1, 8):
+            for l in range(_L):
+                S[0, l] += M[i, k, l] * M[i, k, l]
+        for l in range(_L):
+            below = S[0, l]
+            mkk = M[k, k, l]
+            norm = math.sqrt(mkk * mkk + below)
+            alpha = -norm if mkk >= 0.0 else norm
+            vk = mkk - alpha
+            vv = vk * vk + below
+            ok = vv > 0.0
+            redo[l] = redo[l] if ok else 1.0
+            S[1, l] = 2.0 / (vv if ok else 1.0) if ok else 0.0     # beta
+            v[k, l] = vk
+            M[k, k, l] = alpha
+        for i in range(k + 1, 8):
+            for l in range(_L):
+                v[i, l] = M[i, k, l]
+                M[i, k, l] = 0.0
+        for j in range(k + 1, 6):
+            for l in range(_L):
+                S[2, l] = 0.0
+            for i in range(k, 8):
+                for l in range(_L):
+                    S[2, l] += v[i, l] * M[i, j, l]
+            for i in range(k, 8):
+                for l in range(_L):
+                    M[i, j, l] -= (S[2, l] * S[1, l]) * v[i, l]
+        for i in range(8):
+            for l in range(_L):
+                S[2, l] = 0.0
+            for j in range(k, 8):
+                for l in range(_L):
+                    S[2, l] += Q[i, j, l] * v[j, l]
+            for j in range(k, 8):
+                for l in range(_L):
+                    Q[i, j, l] -= (S[2, l] * S[1, l]) * v[j, l]
+
+
+@numba.njit(**_JIT)
+def _triangle(M, Q, col6, C, S):
+    """Columns of T = [[R, Q1^T c], [0, sqrt(|Q2^T c|^2 + 1)]] (sigma(T) = sigma(J)) into
+    C[j, i] = T[i, j]."""
+    for j in range(7):
+        for i in range(8):
+            for l in range(_L):
+                C[j, i, l] = M[i, j, l] if (i <= j and j < 6) else 0.0
+    for l in range(_L):
+        S[0, l] = 1.0
+    for j in range(8):
+        for l in range(_L):
+            S[1, l] = 0.0
+        for k in range(8):
+            for l in range(_L):
+                S[1, l] += Q[k, j, l] * col6[k, l]
+        if j < 6:
+            for l in range(_L):
+                C[6, j, l] = S[1, l]
+        else:
+            for l in range(_L):
+                S[0, l] += S[1, l] * S[1, l]
+    for l in range(_L):
+        C[6, 6, l] = math.sqrt(S[0, l])
+
+
+@numba.njit(**_JIT)
+def _jacobi(C, d, S, order, sweeps, redo, RT):
+    """One-sided Jacobi on the 7 columns of T, `sweeps` fixed sweeps in round-robin order,
+    then a test pass (every pair |cos| <= 1e-15, else redo). sigma_min, cond into RT; S[3],
+    S[4] = sigma_7(T), sigma_1(T)."""
+    npairs = order.shape[0]
+    for sweep in range(sweeps + 1):
+        test = sweep == sweeps
+        for j in range(7):
+            for l in range(_L):
+                d[j, l] = 0.0
+            for i in range(7):
+                for l in range(_L):
+                    d[j, l] += C[j, i, l] * C[j, i, l]
+        for r in range(npairs):
+            p = order[r, 0]
+            q = order[r, 1]
+            for l in range(_L):
+                S[0, l] = 0.0
+            for i in range(7):
+                for l in range(_L):
+                    S[0, l] += C[p, i, l] * C[q, i, l]
+            if test:
+                for l in range(_L):
+                    g = S[0, l]
+                    rotate = g * g > _JACOBI_TOLERANCE2 * (d[p, l] * d[q, l])
+                    redo[l] = 1.0 if rotate else redo[l]
+                continue
+            for l in range(_L):
+                alpha = d[p, l]
+                beta = d[q, l]
+                g = S[0, l]
+                rotate = g * g > _JACOBI_TOLERANCE2 * (alpha * beta)
+                # tan = sign(zeta) / (|zeta| + sqrt(1 + zeta^2)), zeta = (beta - alpha) / 2g,
+                # written as 2 g sign(diff) / k with k = |diff| + h, h = sqrt(diff^2 + 4 g^2);
+                # cos^2 = k / 2h. One division: z = 1 / (2 h k).
+                diff = beta - alpha
+                h = math.sqrt(diff * diff + 4.0 * (g * g))
+                k = abs(diff) + h
+                hk = h * k if rotate else 0.5
+                z = 1.0 / (2.0 * hk)
+                t = 4.0 * g * h * z
+                t = (-t if diff < 0.0 else t) if rotate else 0.0
+                c = k * math.sqrt(z) if rotate else 1.0
+                S[1, l] = c
+                S[2, l] = c * t
+                d[p, l] = alpha - t * g
+                d[q, l] = beta + t * g
+            for i in range(7):
+                for l in range(_L):
+                    c = S[1, l]
+                    s = S[2, l]
+                    xp = C[p, i, l]
+                    xq = C[q, i, l]
+                    C[p, i, l] = c * xp - s * xq
+                    C[q, i, l] = s * xp + c * xq
+    for l in range(_L):
+        S[3, l] = np.inf
+        S[4, l] = 0.0
+    for j in range(7):
+        for l in range(_L):
+            S[1, l] = 0.0
+        for i in range(7):
+            for l in range(_L):
+                S[1, l] += C[j, i, l] * C[j, i, l]
+        for l in range(_L):
+            sv = math.sqrt(S[1, l])
+            S[3, l] = min(S[3, l], sv)
+            S[4, l] = max(S[4, l], sv)
+    for l in range(_L):
+        low = S[3, l]
+        RT[O_SIGMA, l] = low
+        RT[O_COND, l] = S[4, l] / (low if low > 0.0 else 1.0) if low > 0.0 else np.inf
+
+
+@numba.njit(**_JIT)
+def _pseudo_angle(x, y):
+    """A monotone stand-in for the angle of (x, y) in [0, 2 pi): values in [0, 4), with
+    d(value)/d(angle) in [1/pi, 2/pi] (well conditioned, one division, no atan2)."""
+    den = abs(x) + abs(y)
+    r = y / (den if den > 0.0 else 1.0)
+    return (r if y >= 0.0 else 4.0 + r) if x >= 0.0 else 2.0 - r
+
+
+@numba.njit(**_JIT)
+def _margin(Q, U, nrm, S, redo, RT):
+    """Force-closure sector margin (statics.sector_margin) of the null rows n_k = Q[k, 6:8],
+    and rank(A) = 6 from the bounds S[3] <= sigma_6(A), S[4] >= sigma_1(A). Row directions
+    sorted by a sorting network on pseudo-angles; the largest circular gap G compared by the
+    pseudo-angle of (cos, sin) of each gap; -cos(G/2) = -+|a + b| / 2 from the unit vectors
+    a, b bounding it (absolute error ~1e-16 also near G = pi). Redo: rank or noise band not
+    decided by the bounds, or a zero row."""
+    for l in range(_L):
+        S[5, l] = 0.0
+    for k in range(8):
+        for l in range(_L):
+            n2 = Q[k, 6, l] * Q[k, 6, l] + Q[k, 7, l] * Q[k, 7, l]
+            nrm[k, l] = n2
+            S[5, l] = max(S[5, l], n2)
+    for k in range(8):
+        for l in range(_L):
+            n2 = nrm[k, l]
+            zero = n2 <= _ZERO_ROW_TOLERANCE ** 2 * S[5, l]
+            redo[l] = 1.0 if zero else redo[l]
+            n = math.sqrt(n2)
+            nrm[k, l] = n
+            inv = 1.0 / (n if n > 0.0 else 1.0)
+            x = Q[k, 6, l] * inv
+            y = Q[k, 7, l] * inv
+            U[k, 0, l] = x
+            U[k, 1, l] = y
+            U[k, 2, l] = _pseudo_angle(x, y)
+    for c in range(SORT8.shape[0]):
+        i = SORT8[c, 0]
+        j = SORT8[c, 1]
+        for l in range(_L):
+            ki, kj = U[i, 2, l], U[j, 2, l]
+            swap = kj < ki
+            xi, yi, xj, yj = U[i, 0, l], U[i, 1, l], U[j, 0, l], U[j, 1, l]
+            U[i, 2, l] = kj if swap else ki
+            U[j, 2, l] = ki if swap else kj
+            U[i, 0, l] = xj if swap else xi
+            U[j, 0, l] = xi if swap else xj
+            U[i, 1, l] = yj if swap else yi
+            U[j, 1, l] = yi if swap else yj
+    for l in range(_L):
+        S[6, l] = -1.0
+    for m in range(8):
+        a = m
+        b = (m + 1) % 8
+        wrap = 4.0 if m == 7 else 0.0
+        for l in range(_L):
+            ax, ay, bx, by = U[a, 0, l], U[a, 1, l], U[b, 0, l], U[b, 1, l]
+            dot = ax * bx + ay * by
+            cross = ax * by - ay * bx
+            # directions equal to rounding may be sorted either way: a gap of about zero,
+            # not of about 2 pi (sorted keys less than 0.5 apart: the gap is < pi / 2)
+            near = U[b, 2, l] + wrap - U[a, 2, l] < 0.5
+            cross = max(cross, 0.0) if near else cross
+            gap = _pseudo_angle(dot, cross)
+            larger = gap > S[6, l]
+            S[6, l] = gap if larger else S[6, l]
+            S[7, l] = ax + bx if larger else S[7, l]
+            S[8, l] = ay + by if larger else S[8, l]
+    for l in range(_L):
+        half = 0.5 * math.sqrt(S[7, l] * S[7, l] + S[8, l] * S[8, l])     # |cos(G / 2)|
+        margin = half if S[6, l] > 2.0 else -half
+        lower7, upper1 = S[3, l], S[4, l]
+        rank6 = lower7 > _RANK_TOLERANCE * upper1 * (1.0 + _BOUND_SLACK)
+        noise = abs(margin) <= _MARGIN_NOISE * (upper1 / (lower7 if rank6 else 1.0)) * \
+            (1.0 + _BOUND_SLACK)
+        redo[l] = redo[l] if (rank6 and not noise) else 1.0
+        RT[O_MARGIN, l] = margin
+        RT[O_RANK, l] = 6.0
+        RT[O_FALLBACK, l] = 0.0
+
+
+@numba.njit(**_JIT)
+def _pinv(M, Q, rhs, S, out, accumulate):
+    """out (+)= A^+ rhs = Q1 R^-T rhs per pose (R in M[:6]); S[10:16] scratch."""
+    for i in range(6):
+        for l in range(_L):
+            S[10 + i, l] = rhs[i, l]
+        for j in range(i):
+            for l in range(_L):
+                S[10 + i, l] -= M[j, i, l] * S[10 + j, l]
+        for l in range(_L):
+            S[10 + i, l] = S[10 + i, l] / M[i, i, l]
+    for k in range(8):
+        for l in range(_L):
+            acc = 0.0
+            for j in range(6):
+                acc += Q[k, j, l] * S[10 + j, l]
+            out[k, l] = out[k, l] + acc if accumulate else acc
+
+
+@numba.njit(**_JIT)
+def _load(P, geo, rot, w, S):
+    """Gravity wrench about O2 plus the external one into w (6), N and N m; the weight of
+    body 3 into S[0:3] (loads.gravity_wrenches)."""
+    gx, gy, gz = geo[G_GRAV], geo[G_GRAV + 1], geo[G_GRAV + 2]
+    m2, m3 = geo[G_MASS2], geo[G_MASS3]
+    c2x, c2y, c2z = geo[G_COM2], geo[G_COM2 + 1], geo[G_COM2 + 2]
+    c3x, c3y, c3z = geo[G_COM3], geo[G_COM3 + 1], geo[G_COM3 + 2]
+    f2x, f2y, f2z = m2 * gx, m2 * gy, m2 * gz
+    f3x, f3y, f3z = m3 * gx, m3 * gy, m3 * gz
+    for l in range(_L):
+        r00, r01, r02 = rot[0, l], rot[1, l], rot[2, l]
+        r10, r11, r12 = rot[3, l], rot[4, l], rot[5, l]
+        r20, r21, r22 = rot[6, l], rot[7, l], rot[8, l]
+        a2x = r00 * c2x + r01 * c2y + r02 * c2z
+        a2y = r10 * c2x + r11 * c2y + r12 * c2z
+        a2z = r20 * c2x + r21 * c2y + r22 * c2z
+        x, y, z, s23 = P[0, l], P[1, l], P[2, l], P[6, l]
+        a3x = ((x + s23 * rot[9, l]) - x) + (r00 * c3x + r01 * c3y + r02 * c3z)
+        a3y = ((y + s23 * rot[10, l]) - y) + (r10 * c3x + r11 * c3y + r12 * c3z)
+        a3z = ((z + s23 * rot[11, l]) - z) + (r20 * c3x + r21 * c3y + r22 * c3z)
+        w[0, l] = (f2x + f3x) + geo[G_EXT]
+        w[1, l] = (f2y + f3y) + geo[G_EXT + 1]
+        w[2, l] = (f2z + f3z) + geo[G_EXT + 2]
+        w[3, l] = ((a2y * f2z - a2z * f2y) + (a3y * f3z - a3z * f3y)) + geo[G_EXT + 3]
+        w[4, l] = ((a2z * f2x - a2x * f2z) + (a3z * f3x - a3x * f3z)) + geo[G_EXT + 4]
+        w[5, l] = ((a2x * f2y - a2y * f2x) + (a3x * f3y - a3y * f3x)) + geo[G_EXT + 5]
+        S[0, l] = f3x
+        S[1, l] = f3y
+        S[2, l] = f3z
+
+
+@numba.njit(**_JIT)
+def _tension(P, geo, rot, M, Q, offs, units, w, tau, lo, hi, invd, E, nrm, S, redo, RT):
+    """Barycentric tensions (statics._barycentric_chunk) and zeta_9 into RT. The polygon
+    {lambda : lo <= N lambda <= hi} in the null-space plane (N = Q[:, 6:8]), its edges by
+    1-D clipping of each boundary line, its area centroid by Green's theorem; see the
+    module docstring for when a pose is redone."""
+    _load(P, geo, rot, w, S)
+    _pinv(M, Q, w, S, tau, False)
+    tmin, tmax = geo[G_TMIN], geo[G_TMAX]
+    for l in range(_L):
+        S[3, l] = 1.0
+    for k in range(8):
+        for l in range(_L):
+            lo[k, l] = tmin - tau[k, l]
+            hi[k, l] = tmax - tau[k, l]
+            S[3, l] = max(S[3, l], max(abs(lo[k, l]), abs(hi[k, l])))
+    for l in range(_L):
+        S[3, l] = 2.0 * (_CONSTRAINT_TOLERANCE * S[3, l])      # 2 tol: the redo band
+    for k in range(8):
+        for j in range(k + 1, 8):
+            for l in range(_L):
+                det = Q[k, 6, l] * Q[j, 7, l] - Q[k, 7, l] * Q[j, 6, l]   # n_k x n_j
+                parallel = abs(det) <= _PARALLEL_REDO * (nrm[k, l] * nrm[j, l])
+                redo[l] = 1.0 if parallel else redo[l]
+                inv = 1.0 / (det if not parallel else 1.0)
+                invd[k, j, l] = inv
+                invd[j, k, l] = -inv
+    for l in range(_L):
+        S[4, l] = 0.0       # endpoints summed: x, y, count
+        S[5, l] = 0.0
+        S[6, l] = 0.0
+    for k in range(8):
+        for side in range(2):
+            line = 2 * k + side
+            for l in range(_L):
+                n2 = nrm[k, l] * nrm[k, l]
+                S[7, l] = (hi[k, l] if side else lo[k, l]) / n2     # p0 = e0 n_k
+                S[8, l] = -np.inf      # largest lower end, and the second largest
+                S[9, l] = -np.inf
+                S[10, l] = np.inf      # smallest upper end, and the second smallest
+                S[11, l] = np.inf
+                S[12, l] = 0.0         # |det| of the constraints giving them
+                S[13, l] = 0.0
+            for j in range(8):
+                if j == k:
+                    continue
+                for l in range(_L):
+                    # along p0 + t d, d = (-n_k1, n_k0): n_j . p = e0 (n_j . n_k) + t det
+                    e = S[7, l] * (Q[k, 6, l] * Q[j, 6, l] + Q[k, 7, l] * Q[j, 7, l])
+                    inv = invd[k, j, l]
+                    ta = (lo[j, l] - e) * inv
+                    tb = (hi[j, l] - e) * inv
+                    tl = min(ta, tb)
+                    th = max(ta, tb)
+                    absdet = abs(Q[k, 6, l] * Q[j, 7, l] - Q[k, 7, l] * Q[j, 6, l])
+                    m1 = S[8, l]
+                    S[9, l] = max(S[9, l], min(m1, tl))
+                    S[12, l] = absdet if tl > m1 else S[12, l]
+                    S[8, l] = max(m1, tl)
+                    u1 = S[10, l]
+                    S[11, l] = min(S[11, l], max(u1, th))
+                    S[13, l] = absdet if th < u1 else S[13, l]
+                    S[10, l] = min(u1, th)
+            for l in range(_L):
+                m1, m2, u1, u2 = S[8, l], S[9, l], S[10, l], S[11, l]
+                d1, e1 = S[12, l], S[13, l]
+                band = S[3, l]
+                edge = m1 < u1
+                # a candidate vertex outside the exact polygon by less than 2 tol: numpy's
+                # tolerance may keep it -> redo per pose
+                near = ((m1 - m2) * d1 <= band or (u2 - u1) * e1 <= band) if edge else \
+                    (m1 - u1) * (d1 * e1) <= band * (d1 + e1)
+                redo[l] = 1.0 if near else redo[l]
+                e0 = S[7, l]
+                nx, ny = Q[k, 6, l], Q[k, 7, l]
+                ta = m1 if side else u1        # counter-clockwise: hi edges along +d
+                tb = u1 if side else m1
+                ta = ta if edge else 0.0
+                tb = tb if edge else 0.0
+                E[line, 0, l] = e0 * nx - ta * ny
+                E[line, 1, l] = e0 * ny + ta * nx
+                E[line, 2, l] = e0 * nx - tb * ny
+                E[line, 3, l] = e0 * ny + tb * nx
+                E[line, 4, l] = 1.0 if edge else 0.0
+                S[4, l] += (E[line, 0, l] + E[line, 2, l]) if edge else 0.0
+                S[5, l] += (E[line, 1, l] + E[line, 3, l]) if edge else 0.0
+                S[6, l] += 2.0 if edge else 0.0
+    for l in range(_L):
+        count = S[6, l]
+        S[4, l] = S[4, l] / (count if count > 0.0 else 1.0)      # mean of the vertices
+        S[5, l] = S[5, l] / (count if count > 0.0 else 1.0)
+        S[7, l] = 0.0       # 2 area, first moments, extent^2
+        S[8, l] = 0.0
+        S[9, l] = 0.0
+        S[10, l] = 0.0
+    for line in range(16):
+        for l in range(_L):
+            valid = E[line, 4, l] != 0.0
+            ax, ay = E[line, 0, l] - S[4, l], E[line, 1, l] - S[5, l]
+            bx, by = E[line, 2, l] - S[4, l], E[line, 3, l] - S[5, l]
+            cross = ax * by - bx * ay
+            cross = cross if valid else 0.0
+            S[7, l] += cross
+            S[8, l] += (ax + bx) * cross
+            S[9, l] += (ay + by) * cross
+            S[10, l] = max(S[10, l], ax * ax + ay * ay) if valid else S[10, l]
+    for l in range(_L):
+        feasible = S[6, l] > 0.0
+        area2 = S[7, l]
+        degenerate = not abs(area2) > _DEGENERATE_REDO * S[10, l]
+        redo[l] = 1.0 if (feasible and degenerate) else redo[l]
+        den = 3.0 * area2 if not degenerate else 1.0
+        S[11, l] = S[4, l] + S[8, l] / den if not degenerate else S[4, l]
+        S[12, l] = S[5, l] + S[9, l] / den if not degenerate else S[5, l]
+        S[3, l] = 1.0 if feasible else 0.0     # (the band is no longer needed)
+    for k in range(8):
+        for l in range(_L):
+            tau[k, l] += Q[k, 6, l] * S[11, l] + Q[k, 7, l] * S[12, l]
+    # one step of iterative refinement: tau += A^+ (w - A tau)
+    for l in range(_L):
+        r0, r1, r2, r3, r4, r5 = w[0, l], w[1, l], w[2, l], w[3, l], w[4, l], w[5, l]
+        for k in range(8):
+            ux, uy, uz = units[k, 0, l], units[k, 1, l], units[k, 2, l]
+            bx, by, bz = offs[k, 0, l], offs[k, 1, l], offs[k, 2, l]
+            t = tau[k, l]
+            r0 += ux * t
+            r1 += uy * t
+            r2 += uz * t
+            r3 += (by * uz - bz * uy) * t
+            r4 += (bz * ux - bx * uz) * t
+            r5 += (bx * uy - by * ux) * t
+        lo[0, l] = r0
+        lo[1, l] = r1
+        lo[2, l] = r2
+        lo[3, l] = r3
+        lo[4, l] = r4
+        lo[5, l] = r5
+    _pinv(M, Q, lo, S, tau, True)
+    for l in range(_L):
+        S[4, l] = 0.0
+        S[5, l] = 0.0
+        S[6, l] = 0.0
+    for k in range(8):
+        up = geo[G_UPPER + k] != 0.0
+        for l in range(_L):
+            t = tau[k, l]
+            S[4, l] += t * units[k, 0, l] if up else 0.0
+            S[5, l] += t * units[k, 1, l] if up else 0.0
+            S[6, l] += t * units[k, 2, l] if up else 0.0
+    for l in range(_L):
+        feasible = S[3, l] != 0.0
+        zeta = (S[4, l] + S[0, l]) * rot[9, l] + (S[5, l] + S[1, l]) * rot[10, l] + \
+            (S[6, l] + S[2, l]) * rot[11, l]
+        RT[O_ZETA, l] = zeta if feasible else np.nan
+        RT[O_FEASIBLE, l] = 1.0 if feasible else 0.0
+    for k in range(8):
+        for l in range(_L):
+            RT[O_TAU + k, l] = tau[k, l] if S[3, l] != 0.0 else np.nan
+
+
+@numba.njit(**_JIT)
+def _verdict(geo, RT, S):
+    """Verdict bits (safety.CRITERIA order) into RT."""
+    thr_clear, thr_sigma, thr_fc = geo[G_THR_CLEAR], geo[G_THR_SIGMA], geo[G_THR_FC]
+    for l in range(_L):
+        S[0, l] = RT[O_STROKE_OK, l]
+    for k in range(8):
+        for l in range(_L):
+            S[0, l] = min(S[0, l], RT[O_LENGTH_OK + k, l])
+    for l in range(_L):
+        bits = (BIT_LIMIT if S[0, l] == 0.0 else 0) + \
+            (BIT_COLLISION if RT[O_MIN_CLEAR, l] <= thr_clear else 0) + \
+            (BIT_JACOBIAN if not RT[O_SIGMA, l] > thr_sigma else 0) + \
+            (BIT_FORCE_CLOSURE if not RT[O_MARGIN, l] > thr_fc else 0) + \
+            (BIT_WRENCH if RT[O_FEASIBLE, l] == 0.0 else 0)
+        RT[O_BITS, l] = bits
+
+
+@numba.njit(**_JIT)
+def _simd_range(poses, geo, segs, pairs, rsum, rows, redo_out, sweeps, upto, first, stop):
+    """Poses first..stop-1 into rows, blocks of LANES; redo_out[p] = 1 where pose p must be
+    redone by the per-pose kernel. Poses must be finite."""
+    n_caps = 9 + segs.shape[0]
+    blk = _make_block(n_caps, pairs.shape[0], rows.shape[1])
+    P, rot, caps, offs, units, M, Q, col6, C, d, S, RT, U, w, tau, E, invd, lo, hi, misc = blk
+    redo = misc[0]
+    width = rows.shape[1]
+    nredo = 0
+    for start in range(first, stop, _L):
+        n = min(_L, stop - start)
+        for i in range(7):
+            for l in range(_L):
+                P[i, l] = poses[min(start + l, stop - 1), i]     # pad with the last pose
+        for l in range(_L):
+            redo[l] = 0.0
+        _kinematics(P, geo, segs, rot, caps, offs, units, M, col6, RT)
+        if upto >= STAGE_CLEARANCE:
+            _clearances(caps, pairs, rsum, RT, S[0])
+        if upto >= STAGE_QR:
+            _qr(M, Q, col6, S, redo)
+            # col6 was the Householder scratch: recompute column 6 of J
+            for k in range(8):
+                up = geo[G_UPPER + k]
+                for l in range(_L):
+                    col6[k, l] = -(units[k, 0, l] * rot[9, l] + units[k, 1, l] * rot[10, l]
+                                   + units[k, 2, l] * rot[11, l]) * up
+            _triangle(M, Q, col6, C, S)
+        if upto >= STAGE_JACOBI:
+            _jacobi(C, d, S, _ORDER_7, sweeps, redo, RT)
+        if upto >= STAGE_MARGIN:
+            _margin(Q, U, d, S, redo, RT)
+        if upto >= STAGE_TENSION:
+            _tension(P, geo, rot, M, Q, offs, units, w, tau, lo, hi, invd, E, d, S, redo, RT)
+        if upto >= STAGE_OUTPUT:
+            _verdict(geo, RT, S)
+            for l in range(n):
+                for f in range(width):
+                    rows[start + l, f] = RT[f, l]
+        for l in range(n):
+            redo_out[start + l] = 1 if redo[l] != 0.0 else 0
+            nredo += 1 if redo[l] != 0.0 else 0
+    return nredo
+
+
+@numba.njit(**_JIT)
+def _first_bad(poses):
+    for p in range(poses.shape[0]):
+        for i in range(7):
+            if not math.isfinite(poses[p, i]):
+                return p
+    return -1
+
+
+@numba.njit(**_JIT)
+def check_rows_simd(poses, geo, segs, pairs, rsum, rows, redo_out, sweeps, upto):
+    """Poses (P, 7) into rows (P, W) in blocks of LANES, one thread. Returns (index of the
+    first non-finite pose or -1, number of poses to redo); redo_out (P,) uint8 marks those
+    (their rows hold this kernel's figures; the caller recomputes them with
+    fast_check.check_many). `upto` < 7 stops after that stage (cost measurement only)."""
+    bad = _first_bad(poses)
+    if bad >= 0:
+        return bad, 0
+    return -1, _simd_range(poses, geo, segs, pairs, rsum, rows, redo_out, sweeps, upto, 0,
+                           poses.shape[0])
+
+
+_CHUNK = 256
+
+
+@numba.njit(parallel=True, **_JIT)
+def check_rows_simd_parallel(poses, geo, segs, pairs, rsum, rows, redo_out, sweeps):
+    """`check_rows_simd` with prange over chunks of 256 poses (bit-identical results)."""
+    bad = _first_bad(poses)
+    if bad >= 0:
+        return bad, 0
+    count = poses.shape[0]
+    chunks = (count + _CHUNK - 1) // _CHUNK
+    nredo = np.zeros(chunks, dtype=np.int64)
+    for c in numba.prange(chunks):
+        nredo[c] = _simd_range(poses, geo, segs, pairs, rsum, rows, redo_out, sweeps,
+                               STAGE_OUTPUT, c * _CHUNK, min(count, (c + 1) * _CHUNK))
+    return -1, int(nredo.sum())

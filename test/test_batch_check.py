@@ -1,0 +1,140 @@
+"""The across-poses SIMD kernel (cdpm_twin.model.batch_check) against the numpy reference
+check_poses (every figure to 1e-12, identical verdict bits) and against the per-pose fast
+kernel; odd batch sizes, the per-pose redo path, bad input."""
+import itertools
+
+import numpy as np
+import pytest
+
+from cdpm_twin.model import batch_check, fast_check
+from cdpm_twin.model.fast_check import FastChecker
+from cdpm_twin.model.manipulator import load_manipulator, package_share_path, thesis_manipulator
+from cdpm_twin.model.safety import SafetyThresholds
+
+from test_fast_check import TOL, assert_agrees, close, random_poses, thesis_poses
+
+
+@pytest.fixture(scope='module')
+def manipulator():
+    return thesis_manipulator()
+
+
+@pytest.fixture(scope='module')
+def poses():
+    return np.concatenate([random_poses(2000, 20260509), random_poses(2000, 77),
+                           thesis_poses()])
+
+
+def simd_figures(checker, poses):
+    return checker.rows_to_dict(checker.check_rows(poses, kernel='simd'))
+
+
+def rows_close(simd, per_pose):
+    """Every field of two row arrays to 1e-12 (tensions, zeta_9, cond relative), the
+    discrete fields identical."""
+    O = fast_check
+    relative = np.zeros(simd.shape[1], dtype=bool)
+    relative[[O.O_COND, O.O_ZETA, *range(O.O_TAU, O.O_TAU + 8)]] = True
+    close(simd[:, ~relative], per_pose[:, ~relative])
+    close(simd[:, relative], per_pose[:, relative], relative=True)
+    for field in (O.O_RANK, O.O_FEASIBLE, O.O_STROKE_OK, O.O_FALLBACK, O.O_BITS):
+        assert np.array_equal(simd[:, field], per_pose[:, field])
+
+
+def test_sorting_network_sorts():
+    """0-1 principle: a comparator network sorts every input iff it sorts all 0-1 inputs."""
+    for bits in itertools.product((0, 1), repeat=8):
+        v = list(bits)
+        for i, j in batch_check.SORT8:
+            if v[j] < v[i]:
+                v[i], v[j] = v[j], v[i]
+        assert v == sorted(bits)
+
+
+@pytest.mark.parametrize('thresholds', [
+    SafetyThresholds(),
+    SafetyThresholds(clearance_min_m=0.05, sigma_min_threshold=0.7,
+                     force_closure_margin_min=0.2)], ids=['default', 'strict'])
+def test_simd_agrees_with_check_poses(manipulator, poses, thresholds):
+    checker = FastChecker(manipulator, thresholds)
+    figures = simd_figures(checker, poses)
+    ref = assert_agrees(manipulator, thresholds, poses, figures)
+    assert ref.safe.any() and not ref.safe.all()
+    assert np.all(figures['force_closure_rank'] == 6)
+
+
+def test_simd_equals_per_pose_kernel(manipulator, poses):
+    checker = FastChecker(manipulator)
+    simd = checker.check_rows(poses, kernel='simd')
+    redone = checker.last_redo_count
+    per_pose = checker.check_rows(poses, kernel='per_pose')
+    rows_close(simd, per_pose)
+    # the proofs hold for almost every random pose (the thesis trajectories, symmetric,
+    # have exactly parallel null-space rows and triple points: redone per pose)
+    checker.check_rows(poses[:4000], kernel='simd')
+    assert checker.last_redo_count <= 40
+    assert redone >= checker.last_redo_count
+    # 'auto' takes the SIMD kernel for batches
+    assert np.array_equal(checker.check_rows(poses), simd, equal_nan=True)
+
+
+@pytest.mark.parametrize('size', [1, 7, 9, 16, 17, 257])
+def test_batch_sizes_not_a_multiple_of_the_block(manipulator, poses, size):
+    checker = FastChecker(manipulator)
+    whole = checker.check_rows(poses[:300], kernel='simd')
+    part = checker.check_rows(poses[3:3 + size], kernel='simd')
+    # lanes are independent: a pose gives the same bits in any block position
+    assert np.array_equal(part, whole[3:3 + size], equal_nan=True)
+    rows_close(part, checker.check_rows(poses[3:3 + size], kernel='per_pose'))
+
+
+def test_unconverged_jacobi_is_redone(manipulator, poses):
+    """With one Jacobi sweep nearly every pose fails the convergence proof and is redone
+    by the per-pose kernel: the figures stay right."""
+    checker = FastChecker(manipulator)
+    checker.sweeps = 1
+    rows = checker.check_rows(poses[:500], kernel='simd')
+    assert checker.last_redo_count > 400
+    checker.sweeps = 7
+    rows_close(rows, checker.check_rows(poses[:500], kernel='per_pose'))
+
+
+def test_rigid_robot():
+    manip = load_manipulator(package_share_path('params', 'rigid_8cable_robot.yaml'))
+    rng = np.random.default_rng(7)
+    count = 2000
+    poses = np.column_stack([rng.uniform(1.5, 4.5, count), rng.uniform(1, 3, count),
+                             rng.uniform(0.5, 2.5, count), rng.uniform(-0.4, 0.4, (count, 3)),
+                             np.full(count, 0.3)])
+    checker = FastChecker(manip)
+    figures = simd_figures(checker, poses)
+    ref = assert_agrees(manip, SafetyThresholds(), poses, figures)
+    assert ref.safe.any()
+    rows_close(checker.check_rows(poses, kernel='simd'),
+               checker.check_rows(poses, kernel='per_pose'))
+
+
+def test_external_wrench(manipulator, poses):
+    wrench = np.array([30.0, -20.0, -150.0, 10.0, -5.0, 2.0])
+    checker = FastChecker(manipulator, external_wrench=wrench)
+    sample = poses[::3]
+    assert_agrees(manipulator, SafetyThresholds(), sample, simd_figures(checker, sample),
+                  external_wrench=np.broadcast_to(wrench, (len(sample), 6)))
+
+
+def test_non_finite_pose_names_the_first(manipulator, poses):
+    checker = FastChecker(manipulator)
+    bad = poses[:100].copy()
+    bad[37, 2] = np.nan
+    bad[60, 5] = np.inf
+    with pytest.raises(ValueError, match='first at pose 37'):
+        checker.check_rows(bad, kernel='simd')
+    with pytest.raises(ValueError, match=r'37'):       # as_pose_batch's own message
+        checker.check_batch(bad)
+    with pytest.raises(ValueError, match='kernel'):
+        checker.check_rows(poses[:3], kernel='gpu')
+
+
+def test_tolerance_sanity():
+    assert batch_check._PARALLEL_REDO > fast_check._PARALLEL_TOLERANCE
+    assert TOL == 1e-12
