@@ -95,7 +95,7 @@ def test_unconverged_jacobi_is_redone(manipulator, poses):
     checker.sweeps = 1
     rows = checker.check_rows(poses[:500], kernel='simd')
     assert checker.last_redo_count > 400
-    checker.sweeps = 7
+    checker.sweeps = 6
     rows_close(rows, checker.check_rows(poses[:500], kernel='per_pose'))
 
 
@@ -138,3 +138,10 @@ def test_non_finite_pose_names_the_first(manipulator, poses):
 def test_tolerance_sanity():
     assert batch_check._PARALLEL_REDO > fast_check._PARALLEL_TOLERANCE
     assert TOL == 1e-12
+
+
+def test_generated_jacobi_is_current():
+    from cdpm_twin.tools import gen_batch_jacobi
+    with open(gen_batch_jacobi.TARGET, encoding='utf-8') as stream:
+        assert stream.read() == gen_batch_jacobi.source(), \
+            'regenerate: python -m cdpm_twin.tools.gen_batch_jacobi'

@@ -47,13 +47,16 @@ from .fast_check import (_BOUND_SLACK, _CONSTRAINT_TOLERANCE, _JACOBI_TOLERANCE2
                          O_COND, O_FALLBACK, O_FEASIBLE, O_LENGTH_OK, O_MARGIN, O_MIN_CLEAR,
                          O_Q, O_RANK, O_SIGMA, O_STROKE_OK, O_TAU, O_ZETA)
 
+from ._batch_jacobi import LANES as _JACOBI_LANES
+from ._batch_jacobi import jacobi_sweep, jacobi_unconverged
+
 __all__ = ['LANES', 'DEFAULT_SWEEPS', 'check_rows_simd']
 
 # Poses per block. 16: LLVM vectorises the lane loops (4 x ymm); with 8 it unrolls them
 # completely first and the SLP vectoriser then gives up (measured).
 LANES = 16
-# Jacobi sweeps for sigma(J) (random poses converge in <= 6; see test_batch_check.py)
-DEFAULT_SWEEPS = 7
+# Jacobi sweeps for sigma(J) (measured: after 6, 2 of 50,000 random poses fail the test pass, after 5, 2.4 %)
+DEFAULT_SWEEPS = 6
 # Near-parallel null-space rows: |det| <= this |n_a| |n_b| is redone per pose (numpy's own
 # parallel threshold is 1e-12).
 _PARALLEL_REDO = 1e-6
@@ -61,6 +64,8 @@ _DEGENERATE_REDO = 1e-9
 
 _JIT = dict(cache=True, fastmath=False, error_model='numpy', boundscheck=False, nogil=True)
 _L = LANES
+assert _JACOBI_LANES == LANES
+_INLINE = dict(_JIT, inline='always')
 
 # Sorting network for 8 keys (19 comparators, Knuth 5.3.4), checked by the 0-1 principle
 # in test_batch_check.py.
@@ -76,7 +81,7 @@ STAGE_KINEMATICS, STAGE_CLEARANCE, STAGE_QR, STAGE_JACOBI, STAGE_MARGIN, STAGE_T
 # ---------------------------------------------------------------------------------------------
 # Work arrays of one block (last index: the pose of the block).
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _make_block(n_caps, n_pairs, width):
     f = np.empty
     return (f((7, _L)),            # 0 poses of the block
@@ -104,7 +109,7 @@ def _make_block(n_caps, n_pairs, width):
 # ---------------------------------------------------------------------------------------------
 # Stages
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _kinematics(P, geo, segs, rot, caps, offs, units, M, col6, RT):
     """IK (q, limit flags) into RT, capsule segments, b_i, u_i, A^T, column 6 of J."""
     for l in range(_L):     # trigonometry: scalar calls (no vector libm here)
@@ -194,7 +199,7 @@ def _kinematics(P, geo, segs, rot, caps, offs, units, M, col6, RT):
             caps[c, 7, l] = 1.0 / (uu if uu > 0.0 else 1.0) if uu > 0.0 else 0.0
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _clearances(caps, pairs, rsum, RT, tmp):
     """eps of every pair (segment distance minus radius sum, m) into RT, and the smallest.
     segments.segment_distance_kernel's five candidates, written with the dot products of
@@ -249,7 +254,7 @@ def _clearances(caps, pairs, rsum, RT, tmp):
         RT[O_MIN_CLEAR, l] = tmp[l]
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _qr(M, Q, v, S, redo):
     """Householder QR of A^T (8 x 6) per pose: M becomes [R; 0], Q (8 x 8) orthogonal with
     A^T = Q [R; 0] (fast_check._householder_qr_8x6, branch-free). A zero column -> redo."""
@@ -299,7 +304,7 @@ def _qr(M, Q, v, S, redo):
                     Q[i, j, l] -= (S[2, l] * S[1, l]) * v[j, l]
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _triangle(M, Q, col6, C, S):
     """Columns of T = [[R, Q1^T c], [0, sqrt(|Q2^T c|^2 + 1)]] (sigma(T) = sigma(J)) into
     C[j, i] = T[i, j]."""
@@ -325,62 +330,14 @@ def _triangle(M, Q, col6, C, S):
         C[6, 6, l] = math.sqrt(S[0, l])
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _jacobi(C, d, S, order, sweeps, redo, RT):
     """One-sided Jacobi on the 7 columns of T, `sweeps` fixed sweeps in round-robin order,
     then a test pass (every pair |cos| <= 1e-15, else redo). sigma_min, cond into RT; S[3],
     S[4] = sigma_7(T), sigma_1(T)."""
-    npairs = order.shape[0]
-    for sweep in range(sweeps + 1):
-        test = sweep == sweeps
-        for j in range(7):
-            for l in range(_L):
-                d[j, l] = 0.0
-            for i in range(7):
-                for l in range(_L):
-                    d[j, l] += C[j, i, l] * C[j, i, l]
-        for r in range(npairs):
-            p = order[r, 0]
-            q = order[r, 1]
-            for l in range(_L):
-                S[0, l] = 0.0
-            for i in range(7):
-                for l in range(_L):
-                    S[0, l] += C[p, i, l] * C[q, i, l]
-            if test:
-                for l in range(_L):
-                    g = S[0, l]
-                    rotate = g * g > _JACOBI_TOLERANCE2 * (d[p, l] * d[q, l])
-                    redo[l] = 1.0 if rotate else redo[l]
-                continue
-            for l in range(_L):
-                alpha = d[p, l]
-                beta = d[q, l]
-                g = S[0, l]
-                rotate = g * g > _JACOBI_TOLERANCE2 * (alpha * beta)
-                # tan = sign(zeta) / (|zeta| + sqrt(1 + zeta^2)), zeta = (beta - alpha) / 2g,
-                # written as 2 g sign(diff) / k with k = |diff| + h, h = sqrt(diff^2 + 4 g^2);
-                # cos^2 = k / 2h. One division: z = 1 / (2 h k).
-                diff = beta - alpha
-                h = math.sqrt(diff * diff + 4.0 * (g * g))
-                k = abs(diff) + h
-                hk = h * k if rotate else 0.5
-                z = 1.0 / (2.0 * hk)
-                t = 4.0 * g * h * z
-                t = (-t if diff < 0.0 else t) if rotate else 0.0
-                c = k * math.sqrt(z) if rotate else 1.0
-                S[1, l] = c
-                S[2, l] = c * t
-                d[p, l] = alpha - t * g
-                d[q, l] = beta + t * g
-            for i in range(7):
-                for l in range(_L):
-                    c = S[1, l]
-                    s = S[2, l]
-                    xp = C[p, i, l]
-                    xq = C[q, i, l]
-                    C[p, i, l] = c * xp - s * xq
-                    C[q, i, l] = s * xp + c * xq
+    for sweep in range(sweeps):
+        jacobi_sweep(C)
+    jacobi_unconverged(C, redo)
     for l in range(_L):
         S[3, l] = np.inf
         S[4, l] = 0.0
@@ -400,7 +357,7 @@ def _jacobi(C, d, S, order, sweeps, redo, RT):
         RT[O_COND, l] = S[4, l] / (low if low > 0.0 else 1.0) if low > 0.0 else np.inf
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _pseudo_angle(x, y):
     """A monotone stand-in for the angle of (x, y) in [0, 2 pi): values in [0, 4), with
     d(value)/d(angle) in [1/pi, 2/pi] (well conditioned, one division, no atan2)."""
@@ -409,7 +366,7 @@ def _pseudo_angle(x, y):
     return (r if y >= 0.0 else 4.0 + r) if x >= 0.0 else 2.0 - r
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _margin(Q, U, nrm, S, redo, RT):
     """Force-closure sector margin (statics.sector_margin) of the null rows n_k = Q[k, 6:8],
     and rank(A) = 6 from the bounds S[3] <= sigma_6(A), S[4] >= sigma_1(A). Row directions
@@ -482,7 +439,7 @@ def _margin(Q, U, nrm, S, redo, RT):
         RT[O_FALLBACK, l] = 0.0
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _pinv(M, Q, rhs, S, out, accumulate):
     """out (+)= A^+ rhs = Q1 R^-T rhs per pose (R in M[:6]); S[10:16] scratch."""
     for i in range(6):
@@ -501,7 +458,7 @@ def _pinv(M, Q, rhs, S, out, accumulate):
             out[k, l] = out[k, l] + acc if accumulate else acc
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _load(P, geo, rot, w, S):
     """Gravity wrench about O2 plus the external one into w (6), N and N m; the weight of
     body 3 into S[0:3] (loads.gravity_wrenches)."""
@@ -533,7 +490,7 @@ def _load(P, geo, rot, w, S):
         S[2, l] = f3z
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _tension(P, geo, rot, M, Q, offs, units, w, tau, lo, hi, invd, E, nrm, S, redo, RT):
     """Barycentric tensions (statics._barycentric_chunk) and zeta_9 into RT. The polygon
     {lambda : lo <= N lambda <= hi} in the null-space plane (N = Q[:, 6:8]), its edges by
@@ -693,7 +650,7 @@ def _tension(P, geo, rot, M, Q, offs, units, w, tau, lo, hi, invd, E, nrm, S, re
             RT[O_TAU + k, l] = tau[k, l] if S[3, l] != 0.0 else np.nan
 
 
-@numba.njit(**_JIT)
+@numba.njit(**_INLINE)
 def _verdict(geo, RT, S):
     """Verdict bits (safety.CRITERIA order) into RT."""
     thr_clear, thr_sigma, thr_fc = geo[G_THR_CLEAR], geo[G_THR_SIGMA], geo[G_THR_FC]
