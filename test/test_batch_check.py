@@ -141,7 +141,7 @@ def test_tolerance_sanity():
 
 
 def test_generated_jacobi_is_current():
-    from cdpm_twin.tools import gen_batch_jacobi
-    with open(gen_batch_jacobi.TARGET, encoding='utf-8') as stream:
-        assert stream.read() == gen_batch_jacobi.source(), \
-            'regenerate: python -m cdpm_twin.tools.gen_batch_jacobi'
+    from cdpm_twin.tools import gen_batch_kernels
+    with open(gen_batch_kernels.TARGET, encoding='utf-8') as stream:
+        assert stream.read() == gen_batch_kernels.source(), \
+            'regenerate: python -m cdpm_twin.tools.gen_batch_kernels'

@@ -47,8 +47,8 @@ from .fast_check import (_BOUND_SLACK, _CONSTRAINT_TOLERANCE, _JACOBI_TOLERANCE2
                          O_COND, O_FALLBACK, O_FEASIBLE, O_LENGTH_OK, O_MARGIN, O_MIN_CLEAR,
                          O_Q, O_RANK, O_SIGMA, O_STROKE_OK, O_TAU, O_ZETA)
 
-from ._batch_jacobi import LANES as _JACOBI_LANES
-from ._batch_jacobi import jacobi_sweep, jacobi_unconverged
+from ._batch_generated import LANES as _GENERATED_LANES
+from ._batch_generated import jacobi_sweep, jacobi_unconverged, qr_triangle
 
 __all__ = ['LANES', 'DEFAULT_SWEEPS', 'check_rows_simd']
 
@@ -64,7 +64,7 @@ _DEGENERATE_REDO = 1e-9
 
 _JIT = dict(cache=True, fastmath=False, error_model='numpy', boundscheck=False, nogil=True)
 _L = LANES
-assert _JACOBI_LANES == LANES
+assert _GENERATED_LANES == LANES
 _INLINE = dict(_JIT, inline='always')
 
 # Sorting network for 8 keys (19 comparators, Knuth 5.3.4), checked by the 0-1 principle
@@ -689,14 +689,7 @@ def _simd_range(poses, geo, segs, pairs, rsum, rows, redo_out, sweeps, upto, fir
         if upto >= STAGE_CLEARANCE:
             _clearances(caps, pairs, rsum, RT, S[0])
         if upto >= STAGE_QR:
-            _qr(M, Q, col6, S, redo)
-            # col6 was the Householder scratch: recompute column 6 of J
-            for k in range(8):
-                up = geo[G_UPPER + k]
-                for l in range(_L):
-                    col6[k, l] = -(units[k, 0, l] * rot[9, l] + units[k, 1, l] * rot[10, l]
-                                   + units[k, 2, l] * rot[11, l]) * up
-            _triangle(M, Q, col6, C, S)
+            qr_triangle(M, Q, col6, C, redo)
         if upto >= STAGE_JACOBI:
             _jacobi(C, d, S, _ORDER_7, sweeps, redo, RT)
         if upto >= STAGE_MARGIN:
