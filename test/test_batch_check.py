@@ -145,3 +145,45 @@ def test_generated_jacobi_is_current():
     with open(gen_batch_kernels.TARGET, encoding='utf-8') as stream:
         assert stream.read() == gen_batch_kernels.source(), \
             'regenerate: python -m cdpm_twin.tools.gen_batch_kernels'
+
+
+def test_segment_distance_hard_cases():
+    """batch_check.segment_distance (Ericson) against segments.segment_distance_kernel (five
+    candidates) on random, nearly parallel, parallel, touching and point segments."""
+    import numba
+    from cdpm_twin.model.segments import segment_distance_kernel
+
+    @numba.njit
+    def both(X):
+        out = np.empty((X.shape[0], 2))
+        for k in range(X.shape[0]):
+            a = X[k]
+            out[k, 0] = segment_distance_kernel(a[0], a[1], a[2], a[3], a[4], a[5], a[6],
+                                                a[7], a[8], a[9], a[10], a[11])[0]
+            ux, uy, uz = a[3] - a[0], a[4] - a[1], a[5] - a[2]
+            vx, vy, vz = a[9] - a[6], a[10] - a[7], a[11] - a[8]
+            uu = ux * ux + uy * uy + uz * uz
+            vv = vx * vx + vy * vy + vz * vz
+            out[k, 1] = batch_check.segment_distance(
+                a[0], a[1], a[2], ux, uy, uz, 1.0 / uu if uu > 0 else 0.0,
+                a[6], a[7], a[8], vx, vy, vz, 1.0 / vv if vv > 0 else 0.0)
+        return out
+
+    rng = np.random.default_rng(1)
+    n, m = 50_000, 10_000
+    A = rng.uniform(-5, 5, (n, 3))
+    C = rng.uniform(-5, 5, (n, 3))
+    X = np.hstack([A, A + rng.normal(0, 3, (n, 3)), C, C + rng.normal(0, 3, (n, 3))])
+    u = X[:, 3:6] - X[:, 0:3]
+    g = slice(0, m)             # nearly parallel
+    X[g, 9:12] = X[g, 6:9] + u[g] * rng.uniform(-2, 2, (m, 1)) + rng.normal(0, 1e-9, (m, 3))
+    g = slice(m, 2 * m)         # parallel
+    X[g, 9:12] = X[g, 6:9] + u[g] * rng.uniform(-2, 2, (m, 1))
+    g = slice(2 * m, 3 * m)     # C (almost) on [A, B]
+    X[g, 6:9] = X[g, 0:3] + rng.uniform(0, 1, (m, 1)) * u[g] + rng.normal(0, 1e-7, (m, 3))
+    X[3 * m:3 * m + 500, 3:6] = X[3 * m:3 * m + 500, 0:3]        # point segments
+    X[3 * m + 500:3 * m + 1000, 9:12] = X[3 * m + 500:3 * m + 1000, 6:9]
+    X[3 * m + 1000:3 * m + 1100, 3:6] = X[3 * m + 1000:3 * m + 1100, 0:3]
+    X[3 * m + 1000:3 * m + 1100, 9:12] = X[3 * m + 1000:3 * m + 1100, 6:9]
+    out = both(X)
+    assert np.max(np.abs(out[:, 0] - out[:, 1])) <= 1e-14

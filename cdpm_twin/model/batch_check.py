@@ -200,51 +200,46 @@ def _kinematics(P, geo, segs, rot, caps, offs, units, M, col6, RT):
 
 
 @numba.njit(**_INLINE)
+def segment_distance(ax, ay, az, ux, uy, uz, iuu, cx, cy, cz, vx, vy, vz, ivv):
+    """Distance (m) of the segments A + s u and C + t v, s, t in [0, 1]; iuu = 1 / |u|^2
+    (0 for a point), ivv likewise. Ericson's closest points (Real-Time Collision
+    Detection 5.1.9): s of the closest points of the two lines, clamped; t from s; if t
+    was clamped, s again from t. Branch-free: ~55 flops and one division against ~110 for
+    the five candidates of segments.segment_distance_kernel. The line parameter is
+    s = ((w x v) . (u x v)) / |u x v|^2 (w = C - A), the cross products computed directly:
+    no cancellation for nearly parallel segments (agreement with the five-candidate kernel
+    ~4e-15 also for parallel, touching and point segments; test_batch_check.py)."""
+    wx, wy, wz = cx - ax, cy - ay, cz - az
+    uv = ux * vx + uy * vy + uz * vz
+    wv = wx * vx + wy * vy + wz * vz
+    wu = wx * ux + wy * uy + wz * uz
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    mx, my, mz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
+    nn = nx * nx + ny * ny + nz * nz
+    pos = nn > 0.0
+    s = (mx * nx + my * ny + mz * nz) / (nn if pos else 1.0)
+    s = min(max(s if pos else 0.0, 0.0), 1.0)
+    t = (s * uv - wv) * ivv
+    tc = min(max(t, 0.0), 1.0)
+    s2 = min(max((wu + tc * uv) * iuu, 0.0), 1.0)
+    s = s2 if (t != tc or ivv == 0.0) else s
+    dx, dy, dz = wx + tc * vx - s * ux, wy + tc * vy - s * uy, wz + tc * vz - s * uz
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@numba.njit(**_INLINE)
 def _clearances(caps, pairs, rsum, RT, tmp):
-    """eps of every pair (segment distance minus radius sum, m) into RT, and the smallest.
-    segments.segment_distance_kernel's five candidates, written with the dot products of
-    the two directions (reciprocals of |u|^2, |v|^2 per capsule, one division per pair)."""
+    """eps of every pair (segment distance minus radius sum, m) into RT, and the smallest."""
     n = pairs.shape[0]
     for p in range(n):
         i = pairs[p, 0]
         j = pairs[p, 1]
         r = rsum[p]
         for l in range(_L):
-            ax, ay, az = caps[i, 0, l], caps[i, 1, l], caps[i, 2, l]
-            ux, uy, uz = caps[i, 3, l], caps[i, 4, l], caps[i, 5, l]
-            iuu = caps[i, 7, l]
-            cx, cy, cz = caps[j, 0, l], caps[j, 1, l], caps[j, 2, l]
-            vx, vy, vz = caps[j, 3, l], caps[j, 4, l], caps[j, 5, l]
-            ivv = caps[j, 7, l]
-            wx, wy, wz = cx - ax, cy - ay, cz - az
-            uv = ux * vx + uy * vy + uz * vz
-            wv = wx * vx + wy * vy + wz * vz
-            wu = wx * ux + wy * uy + wz * uz
-            # end points of one segment projected onto the other
-            t = min(max(-wv * ivv, 0.0), 1.0)
-            dx, dy, dz = wx + t * vx, wy + t * vy, wz + t * vz
-            best = dx * dx + dy * dy + dz * dz
-            t = min(max((uv - wv) * ivv, 0.0), 1.0)
-            dx, dy, dz = wx + t * vx - ux, wy + t * vy - uy, wz + t * vz - uz
-            best = min(best, dx * dx + dy * dy + dz * dz)
-            s = min(max(wu * iuu, 0.0), 1.0)
-            dx, dy, dz = wx - s * ux, wy - s * uy, wz - s * uz
-            best = min(best, dx * dx + dy * dy + dz * dz)
-            s = min(max((wu + uv) * iuu, 0.0), 1.0)
-            dx, dy, dz = wx + vx - s * ux, wy + vy - s * uy, wz + vz - s * uz
-            best = min(best, dx * dx + dy * dy + dz * dz)
-            # the closest points of the two lines, clamped and projected back
-            nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-            mx, my, mz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
-            nn = nx * nx + ny * ny + nz * nz
-            mn = mx * nx + my * ny + mz * nz
-            s = mn / (nn if nn > 0.0 else 1.0)
-            s = min(max(s if nn > 0.0 else 0.0, 0.0), 1.0)
-            t = min(max((s * uv - wv) * ivv, 0.0), 1.0)
-            s = min(max((wu + t * uv) * iuu, 0.0), 1.0)
-            dx, dy, dz = wx + t * vx - s * ux, wy + t * vy - s * uy, wz + t * vz - s * uz
-            best = min(best, dx * dx + dy * dy + dz * dz)
-            RT[O_CLEAR + p, l] = math.sqrt(best) - r
+            RT[O_CLEAR + p, l] = segment_distance(
+                caps[i, 0, l], caps[i, 1, l], caps[i, 2, l], caps[i, 3, l], caps[i, 4, l],
+                caps[i, 5, l], caps[i, 7, l], caps[j, 0, l], caps[j, 1, l], caps[j, 2, l],
+                caps[j, 3, l], caps[j, 4, l], caps[j, 5, l], caps[j, 7, l]) - r
     for l in range(_L):
         tmp[l] = np.inf
     for p in range(n):

@@ -1191,10 +1191,14 @@ class FastChecker:
         return out
 
     def safe_batch(self, poses) -> np.ndarray:
-        """(...) bool: safe poses, the verdict only (stops at the first failed criterion)."""
+        """(...) bool: safe poses. Below SIMD_MIN_POSES poses the verdict only, per pose
+        (stops at the first failed criterion); from there on the SIMD full check (faster)."""
         poses = as_pose_batch(poses)
         batch = poses.shape[:-1]
         flat = np.ascontiguousarray(poses.reshape(-1, 7))
+        if flat.shape[0] >= self.SIMD_MIN_POSES:
+            # the full SIMD check of a batch costs less than the per-pose early-out verdict
+            return (self.check_rows(flat)[:, O_BITS] == 0).reshape(batch)
         out = np.empty(flat.shape[0], dtype=np.int8)
         kernel = safe_many if _serial(flat.shape[0]) else safe_many_parallel
         kernel(flat, self._geo, self._segs, self._pairs, self._rsum, out)

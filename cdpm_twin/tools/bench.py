@@ -9,8 +9,11 @@ across runs. Rows:
    against the straightforward way (check_poses' pipeline with scipy HiGHS force closure,
    statics.force_closure_lp) and check_poses itself. Goal <= 20 us.
 2. batched full check on ONE core (numba threads = 1), poses/s: `FastChecker.check_rows`
-   and the verdict-only `safe_batch`, against the same fast single-pose check in a Python
-   loop and the numpy batched check_poses. Goal >= 1,000,000 poses/s.
+   (the SIMD kernel `batch_check`, vectorised across poses) and the verdict-only
+   `safe_batch`, against the plain per-pose loop of the same compiled check
+   (`check_rows(kernel='per_pose')`), the fast single-pose check in a Python loop and the
+   numpy batched check_poses; plus the cost of each stage of the SIMD kernel (ns and
+   cycles per pose). Goal >= 1,000,000 poses/s.
 3. motion check of one 1 kHz step (no tunnelling): `motion.MotionChecker.check` along a
    1 kHz command stream, against the end-pose-only check. Goal <= 100 us and <= 5x.
 4. end to end over DDS, 1 kHz, reliable QoS: command published -> approved setpoint received
@@ -270,6 +273,42 @@ def row1(ctx) -> dict:
     }
 
 
+def _stage_costs(checker, poses, repeat: int) -> dict:
+    """ns per pose of each stage of the SIMD kernel (batch_check.check_rows_simd stopped
+    after stage k, minus stopped after k - 1; thread CPU time, best of `repeat`), and the
+    cycles per pose at the nominal clock."""
+    from ..model import batch_check as bc
+    rows = np.empty((len(poses), checker.width))
+    redo = np.zeros(len(poses), dtype=np.uint8)
+    args = (poses, checker._geo, checker._segs, checker._pairs, checker._rsum, rows, redo,
+            checker.sweeps)
+    names = ['kinematics', 'clearances_84_pairs', 'qr_and_triangle', 'jacobi_sigma_j',
+             'sector_margin', 'tensions_polygon_zeta', 'verdict_and_row_output']
+    best = [np.inf] * len(names)
+    for _ in range(repeat):
+        for k in range(len(names)):
+            start = time.thread_time()
+            bc.check_rows_simd(*args, k + 1)
+            best[k] = min(best[k], time.thread_time() - start)
+    ns = np.diff([0.0] + best) / len(poses) * 1e9
+    mhz = _cpu_mhz()
+    return {'ns_per_pose': dict(zip(names, (float(v) for v in ns))),
+            'cycles_per_pose_at_nominal_clock': (
+                dict(zip(names, (float(v * mhz * 1e-3) for v in ns))) if mhz else None),
+            'nominal_clock_mhz': mhz}
+
+
+def _cpu_mhz():
+    try:
+        with open('/proc/cpuinfo', encoding='utf-8') as stream:
+            for line in stream:
+                if line.startswith('cpu MHz'):
+                    return float(line.split(':', 1)[1])
+    except (OSError, ValueError):
+        pass
+    return None
+
+
 def row2(ctx) -> dict:
     from ..model.safety import check_poses
     manip, thr, checker, s = ctx['manipulator'], ctx['thresholds'], ctx['checker'], ctx['s']
@@ -294,11 +333,20 @@ def row2(ctx) -> dict:
         for pose in batch:
             checker.check(pose)
 
+    redone = {}
+
+    def simd(batch):
+        checker.check_rows(batch, kernel='simd')
+        redone['count'] = checker.last_redo_count
+
     with numba_threads(1):
         checker.check_rows(poses[:10])
+        checker.check_rows(poses[:64], kernel='simd')
         checker.safe_batch(poses[:10])
         rates = _interleaved({
-            'fast_batch': rate(checker.check_rows, poses, 'fast_batch'),
+            'simd_batch': rate(simd, poses, 'simd_batch'),
+            'per_pose_loop_compiled': rate(lambda b: checker.check_rows(b, kernel='per_pose'),
+                                           poses, 'per_pose_loop_compiled'),
             'verdict_only_batch': rate(checker.safe_batch, poses, 'verdict_only_batch'),
             'verdict_only_batch_safe_poses': rate(checker.safe_batch, safe_poses,
                                                   'verdict_only_batch_safe_poses'),
@@ -306,6 +354,7 @@ def row2(ctx) -> dict:
             'numpy_check_poses_batched': rate(lambda b: check_poses(manip, b, thr),
                                               numpy_batch),
         }, s.repeat)
+        stages = _stage_costs(checker, poses[:min(len(poses), 20_000)], s.repeat)
     import numba
     threads = numba.config.NUMBA_NUM_THREADS
     with numba_threads(threads):
@@ -313,7 +362,8 @@ def row2(ctx) -> dict:
         all_threads = _interleaved({'fast_batch_all_threads': rate(checker.check_rows, poses)},
                                    s.repeat)
     safe_fraction = float(np.mean(checker.safe_batch(poses)))
-    fast = _median(rates['fast_batch'])
+    fast = _median(rates['simd_batch'])
+    per_pose = _median(rates['per_pose_loop_compiled'])
     return {
         'figures': {
             'fast_batch_poses_per_s': fast,
@@ -321,8 +371,10 @@ def row2(ctx) -> dict:
             'verdict_only_batch_safe_poses_per_s':
                 _median(rates['verdict_only_batch_safe_poses']),
             'fast_batch_all_threads_poses_per_s': _median(all_threads['fast_batch_all_threads']),
+            'simd_speedup_over_per_pose_loop': fast / per_pose,
         },
         'baseline': {
+            'per_pose_loop_compiled_poses_per_s': per_pose,
             'fast_single_pose_python_loop_poses_per_s':
                 _median(rates['fast_single_pose_python_loop']),
             'numpy_check_poses_batched_poses_per_s':
@@ -331,6 +383,10 @@ def row2(ctx) -> dict:
         'meets_goal': fast >= 1e6,
         'details': {'poses': s.batch_poses, 'loop_poses': s.loop_poses,
                     'numpy_batch_poses': s.numpy_batch_poses, 'repetitions': s.repeat,
+                    'kernel': 'batch_check (SIMD across poses, blocks of 16)',
+                    'poses_redone_per_pose_by_simd_kernel': redone.get('count'),
+                    'jacobi_sweeps': checker.sweeps,
+                    'stage_costs': stages,
                     'safe_fraction_random_poses': safe_fraction, 'all_threads': threads,
                     'cpu_time_poses_per_s_median': {k: _median(v)
                                                     for k, v in cpu_rates.items()},
