@@ -89,13 +89,13 @@ def test_batch_sizes_not_a_multiple_of_the_block(manipulator, poses, size):
 
 
 def test_unconverged_jacobi_is_redone(manipulator, poses):
-    """With one Jacobi sweep nearly every pose fails the convergence proof and is redone
-    by the per-pose kernel: the figures stay right."""
+    """With at most one Jacobi sweep nearly every pose fails the convergence proof and is
+    redone by the per-pose kernel: the figures stay right."""
     checker = FastChecker(manipulator)
     checker.sweeps = 1
     rows = checker.check_rows(poses[:500], kernel='simd')
     assert checker.last_redo_count > 400
-    checker.sweeps = 6
+    checker.sweeps = 8
     rows_close(rows, checker.check_rows(poses[:500], kernel='per_pose'))
 
 

@@ -480,9 +480,9 @@ def jacobi_sweep(C):
 
 
 @numba.njit(**_JIT)
-def jacobi_unconverged(C, redo):
-    """redo[l] = 1.0 where some pair of columns still has |cos| > 1e-15 (a sweep
-    would rotate); else unchanged."""
+def jacobi_unconverged(C, flags):
+    """flags[l] = 1.0 where some pair of columns still has |cos| > 1e-15 (a sweep
+    would rotate), else 0.0."""
     for l in range(LANES):
         c0_0, c0_1, c0_2, c0_3, c0_4, c0_5, c0_6 = C[0, 0, l], C[0, 1, l], C[0, 2, l], C[0, 3, l], C[0, 4, l], C[0, 5, l], C[0, 6, l]
         c1_0, c1_1, c1_2, c1_3, c1_4, c1_5, c1_6 = C[1, 0, l], C[1, 1, l], C[1, 2, l], C[1, 3, l], C[1, 4, l], C[1, 5, l], C[1, 6, l]
@@ -541,7 +541,7 @@ def jacobi_unconverged(C, redo):
         bad = bad or g * g > _JACOBI_TOLERANCE2 * (d3 * d6)
         g = c4_0 * c5_0 + c4_1 * c5_1 + c4_2 * c5_2 + c4_3 * c5_3 + c4_4 * c5_4 + c4_5 * c5_5 + c4_6 * c5_6
         bad = bad or g * g > _JACOBI_TOLERANCE2 * (d4 * d5)
-        redo[l] = 1.0 if bad else redo[l]
+        flags[l] = 1.0 if bad else 0.0
 
 
 @numba.njit(**_JIT)

@@ -55,8 +55,12 @@ __all__ = ['LANES', 'DEFAULT_SWEEPS', 'check_rows_simd']
 # Poses per block. 16: LLVM vectorises the lane loops (4 x ymm); with 8 it unrolls them
 # completely first and the SLP vectoriser then gives up (measured).
 LANES = 16
-# Jacobi sweeps for sigma(J) (measured: after 6, 2 of 50,000 random poses fail the test pass, after 5, 2.4 %)
-DEFAULT_SWEEPS = 6
+# Jacobi sweeps for sigma(J), at least (measured on random poses: after 5 sweeps 2.4 % of the
+# poses would still rotate, after 6, 2 of 50,000)
+MIN_SWEEPS = 5
+# ... and further sweeps, block by block, while some pose of the block would still rotate,
+# up to DEFAULT_SWEEPS in all (FastChecker.sweeps); a pose not converged then is redone.
+DEFAULT_SWEEPS = 8
 # Near-parallel null-space rows: |det| <= this |n_a| |n_b| is redone per pose (numpy's own
 # parallel threshold is 1e-12).
 _PARALLEL_REDO = 1e-6
@@ -327,12 +331,28 @@ def _triangle(M, Q, col6, C, S):
 
 @numba.njit(**_INLINE)
 def _jacobi(C, d, S, order, sweeps, redo, RT):
-    """One-sided Jacobi on the 7 columns of T, `sweeps` fixed sweeps in round-robin order,
-    then a test pass (every pair |cos| <= 1e-15, else redo). sigma_min, cond into RT; S[3],
+    """One-sided Jacobi on the 7 columns of T in round-robin order: at least MIN_SWEEPS
+    sweeps, at most `sweeps`, each followed by a test pass (every pair |cos| <= 1e-15);
+    a pose that fails the last test is redone. sigma_min, cond into RT; S[3],
     S[4] = sigma_7(T), sigma_1(T)."""
-    for sweep in range(sweeps):
+    # MIN_SWEEPS sweeps; then, while some pose of the block would still rotate, one more,
+    # up to `sweeps` in all. A sweep in which no pose rotates is the identity, so skipping it
+    # for the whole block changes no bit: a pose's figures do not depend on its block.
+    done = min(MIN_SWEEPS, sweeps)
+    for sweep in range(done):
         jacobi_sweep(C)
-    jacobi_unconverged(C, redo)
+    jacobi_unconverged(C, S[5])
+    while done < sweeps:
+        pending = 0.0
+        for l in range(_L):
+            pending += S[5, l]
+        if pending == 0.0:
+            break
+        jacobi_sweep(C)
+        jacobi_unconverged(C, S[5])
+        done += 1
+    for l in range(_L):
+        redo[l] = 1.0 if S[5, l] != 0.0 else redo[l]
     for l in range(_L):
         S[3, l] = np.inf
         S[4, l] = 0.0

@@ -1090,7 +1090,7 @@ class FastChecker:
         self._pairs = np.stack([model.pair_first, model.pair_second], axis=1).astype(np.int64)
         self._rsum = np.array(model.pair_radius_sum_m, dtype=float)
         self.width = O_CLEAR + len(self.pair_names)
-        self.sweeps = 6             # fixed Jacobi sweeps of the SIMD kernel
+        self.sweeps = 8             # most Jacobi sweeps of the SIMD kernel (batch_check)
         self.last_redo_count = 0
 
     # -- one pose ---------------------------------------------------------------------------

@@ -83,9 +83,9 @@ def source() -> str:
         for a, b in zip(_names(p), _names(q)):
             out.append(ind + f'{a}, {b} = c * {a} - s * {b}, s * {a} + c * {b}')
     _store(out, ind)
-    out += ['', '', '@numba.njit(**_JIT)', 'def jacobi_unconverged(C, redo):',
-            '    """redo[l] = 1.0 where some pair of columns still has |cos| > 1e-15 (a sweep',
-            '    would rotate); else unchanged."""',
+    out += ['', '', '@numba.njit(**_JIT)', 'def jacobi_unconverged(C, flags):',
+            '    """flags[l] = 1.0 where some pair of columns still has |cos| > 1e-15 (a sweep',
+            '    would rotate), else 0.0."""',
             '    for l in range(LANES):']
     _load(out, ind)
     _norms(out, ind)
@@ -93,7 +93,7 @@ def source() -> str:
     for p, q in _ORDER_7:
         out.append(ind + f'g = {_dot(p, q)}')
         out.append(ind + f'bad = bad or g * g > _JACOBI_TOLERANCE2 * (d{p} * d{q})')
-    out.append(ind + 'redo[l] = 1.0 if bad else redo[l]')
+    out.append(ind + 'flags[l] = 1.0 if bad else 0.0')
     out += _qr_source()
     return '\n'.join(out) + '\n'
 
