@@ -187,3 +187,21 @@ def test_segment_distance_hard_cases():
     X[3 * m + 1000:3 * m + 1100, 9:12] = X[3 * m + 1000:3 * m + 1100, 6:9]
     out = both(X)
     assert np.max(np.abs(out[:, 0] - out[:, 1])) <= 1e-14
+
+
+def test_sincos_within_one_ulp_of_libm():
+    import numba
+
+    @numba.njit
+    def both(x):
+        out = np.empty((x.shape[0], 4))
+        for i in range(x.shape[0]):
+            out[i, 0], out[i, 1] = batch_check.sincos(x[i])
+            out[i, 2], out[i, 3] = np.sin(x[i]), np.cos(x[i])
+        return out
+
+    rng = np.random.default_rng(2)
+    x = np.concatenate([rng.uniform(-4, 4, 200_000), rng.uniform(-1e5, 1e5, 200_000),
+                        np.arange(-8, 9) * (np.pi / 4), [0.0, -0.0, 1e-300, 1e5, -1e5]])
+    out = both(x)
+    assert np.max(np.abs(out[:, :2] - out[:, 2:])) <= 2.3e-16

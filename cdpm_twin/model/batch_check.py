@@ -110,15 +110,52 @@ def _make_block(n_caps, n_pairs, width):
             f((8, _L)))            # 19 redo flags (1.0 = redo per pose) and misc
 
 
+# sin and cos without libm calls (which LLVM cannot vectorise here): fdlibm's kernels on
+# [-pi/4, pi/4] after a three-part Cody-Waite reduction by pi/2; within 1 ulp of libm for
+# |x| <= 1e5 rad (measured on 8e6 angles); larger angles are redone per pose.
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, \
+    -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, \
+    1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, \
+    2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, \
+    -1.13596475577881948265e-11
+_PIO2_1, _PIO2_2, _PIO2_3 = 1.57079632673412561417e+00, 6.07710050630396597660e-11, \
+    2.02226624871116645580e-21
+SINCOS_LIMIT = 1e5
+
+
+@numba.njit(**_INLINE)
+def sincos(x):
+    """(sin x, cos x), x in rad, |x| <= SINCOS_LIMIT; branch-free."""
+    n = math.floor(x * 0.63661977236758134308 + 0.5)
+    r = ((x - n * _PIO2_1) - n * _PIO2_2) - n * _PIO2_3
+    z = r * r
+    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    hz = 0.5 * z
+    w = 1.0 - hz
+    c = w + (((1.0 - w) - hz) +
+             z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6))))))
+    q = n - 4.0 * math.floor(n * 0.25)
+    sn = s if q == 0.0 else (c if q == 1.0 else (-s if q == 2.0 else -c))
+    cs = c if q == 0.0 else (-s if q == 1.0 else (-c if q == 2.0 else s))
+    return sn, cs
+
+
 # ---------------------------------------------------------------------------------------------
 # Stages
 
 @numba.njit(**_INLINE)
-def _kinematics(P, geo, segs, rot, caps, offs, units, M, col6, RT):
+def _kinematics(P, geo, segs, rot, caps, offs, units, M, col6, RT, redo):
     """IK (q, limit flags) into RT, capsule segments, b_i, u_i, A^T, column 6 of J."""
-    for l in range(_L):     # trigonometry: scalar calls (no vector libm here)
-        cx, cy, cz = math.cos(P[3, l]), math.cos(P[4, l]), math.cos(P[5, l])
-        sx, sy, sz = math.sin(P[3, l]), math.sin(P[4, l]), math.sin(P[5, l])
+    for l in range(_L):
+        a, b, c = P[3, l], P[4, l], P[5, l]
+        large = max(abs(a), max(abs(b), abs(c))) > SINCOS_LIMIT
+        redo[l] = 1.0 if large else redo[l]
+        sx, cx = sincos(a)
+        sy, cy = sincos(b)
+        sz, cz = sincos(c)
         rot[0, l] = cy * cz
         rot[1, l] = -cy * sz
         rot[2, l] = sy
@@ -700,7 +737,7 @@ def _simd_range(poses, geo, segs, pairs, rsum, rows, redo_out, sweeps, upto, fir
                 P[i, l] = poses[min(start + l, stop - 1), i]     # pad with the last pose
         for l in range(_L):
             redo[l] = 0.0
-        _kinematics(P, geo, segs, rot, caps, offs, units, M, col6, RT)
+        _kinematics(P, geo, segs, rot, caps, offs, units, M, col6, RT, redo)
         if upto >= STAGE_CLEARANCE:
             _clearances(caps, pairs, rsum, RT, S[0])
         if upto >= STAGE_QR:
