@@ -10,8 +10,9 @@
 - the barycentric tensions (`statics.distribute_tensions`), N, and zeta_9, N;
 - the limit flags, and the verdict bits (bit k set = criterion `safety.CRITERIA[k]` failed).
 
-API: `check(pose) -> FastResult`, `check_batch(poses) -> dict of arrays`, `safe_batch(poses)`
-(the verdict only, stopping at the first failed criterion). Pure numpy (`check_poses`) stays
+API: `check(pose) -> FastResult`, `check_batch(poses) -> dict of arrays`, `check_rows(poses)`
+(packed rows), `safe_batch(poses)` (the verdict; per pose below 32 poses it stops at the
+first failed criterion). Pure numpy (`check_poses`) stays
 the reference: test/test_fast_check.py holds the two to 1e-12 on random poses and the thesis
 trajectories.
 
@@ -45,10 +46,18 @@ verdict bit but wrench_infeasible is exact; `check`/`check_batch` take tensions,
 feasibility of such poses from `check_poses` (flag `reference_fallback`). m != 8 raises
 ValueError.
 
-Threads: `check_batch`/`safe_batch` use numba's prange over chunks of 256 poses; the one-core
-figure is measured with `numba.set_num_threads(1)` (`cdpm_twin.tools.bench`). The compiled
+Batches: `check_rows`/`check_batch`/`safe_batch` of SIMD_MIN_POSES (32) poses or more run
+the kernel of `batch_check`, vectorised ACROSS poses (blocks of 16 poses, branch-free, same
+figures to ~1e-15; a pose it cannot prove equal is recomputed here per pose, ~1 in 20,000
+random poses): ~4x the per-pose loop on one core. `check_rows(poses, kernel='per_pose')`
+keeps the plain per-pose loop.
+
+Threads: the batch kernels use numba's prange over chunks of 256 poses; the one-core figure
+is measured with `numba.set_num_threads(1)` (`cdpm_twin.tools.bench`). The compiled
 functions are cached on disk (numba cache=True: next to this file when writable, else numba's
-per-user cache directory); a cold compile takes ~20-40 s, a cached load < 1 s.
+per-user cache directory); a cold compile takes ~20-40 s for this file's kernels and ~75-100
+s more for the SIMD batch kernel (again as much for its parallel variant, compiled on first
+use with more than one thread); a cached load < 1 s.
 """
 from __future__ import annotations
 
