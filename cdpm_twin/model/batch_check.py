@@ -66,7 +66,10 @@ DEFAULT_SWEEPS = 8
 _PARALLEL_REDO = 1e-6
 _DEGENERATE_REDO = 1e-9
 
-_JIT = dict(cache=True, fastmath=False, error_model='numpy', boundscheck=False, nogil=True)
+# fastmath 'contract' only: fused multiply-adds (-5 % time; agreement with numpy unchanged,
+# ~4e-15 on lengths, clearances, sigma, margin). No reassociation, no finite-math flags.
+_JIT = dict(cache=True, fastmath={'contract'}, error_model='numpy', boundscheck=False,
+            nogil=True)
 _L = LANES
 assert _GENERATED_LANES == LANES
 _INLINE = dict(_JIT, inline='always')

@@ -28,8 +28,9 @@ import numba
 from .fast_check import _JACOBI_TOLERANCE2
 
 LANES = 16
-_JIT = dict(cache=True, fastmath=False, error_model='numpy', boundscheck=False, nogil=True,
-            inline='always')
+# 'contract' only (fused multiply-add): measured agreement unchanged (test_batch_check.py)
+_JIT = dict(cache=True, fastmath={'contract'}, error_model='numpy', boundscheck=False,
+            nogil=True, inline='always')
 '''
 
 
@@ -110,12 +111,14 @@ def _qr_source():
     m = [[f'm{i}_{j}' for j in range(6)] for i in range(8)]
     q = [[('1.0' if i == j else '0.0') for j in range(8)] for i in range(8)]
     for i in range(8):
-        out.append(ind + ', '.join(m[i]) + ' = ' + ', '.join(f'M[{i}, {j}, l]' for j in range(6)))
+        out.append(ind + ', '.join(m[i]) + ' = ' +
+                   ', '.join(f'M[{i}, {j}, l]' for j in range(6)))
     out.append(ind + 'bad = False')
     qn = 0
     for k in range(6):
         out.append(ind + f'# reflector {k}')
-        out.append(ind + 'below = ' + ' + '.join(f'{m[i][k]} * {m[i][k]}' for i in range(k + 1, 8)))
+        out.append(ind + 'below = ' +
+                   ' + '.join(f'{m[i][k]} * {m[i][k]}' for i in range(k + 1, 8)))
         out += [ind + f'norm = math.sqrt({m[k][k]} * {m[k][k]} + below)',
                 ind + f'alpha = -norm if {m[k][k]} >= 0.0 else norm',
                 ind + f'v{k} = {m[k][k]} - alpha',
