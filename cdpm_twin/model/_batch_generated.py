@@ -7,9 +7,8 @@ import numba
 from .fast_check import _JACOBI_TOLERANCE2
 
 LANES = 16
-# 'contract' only (fused multiply-add): measured agreement unchanged (test_batch_check.py)
-_JIT = dict(cache=True, fastmath={'contract'}, error_model='numpy', boundscheck=False,
-            nogil=True, inline='always')
+_JIT = dict(cache=True, fastmath=False, error_model='numpy', boundscheck=False, nogil=True,
+            inline='always')
 
 
 @numba.njit(**_JIT)
