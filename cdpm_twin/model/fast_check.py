@@ -10,8 +10,9 @@
 - the barycentric tensions (`statics.distribute_tensions`), N, and zeta_9, N;
 - the limit flags, and the verdict bits (bit k set = criterion `safety.CRITERIA[k]` failed).
 
-API: `check(pose) -> FastResult`, `check_batch(poses) -> dict of arrays`, `safe_batch(poses)`
-(the verdict only, stopping at the first failed criterion). Pure numpy (`check_poses`) stays
+API: `check(pose) -> FastResult`, `check_batch(poses) -> dict of arrays`, `check_rows(poses)`
+(packed rows), `safe_batch(poses)` (the verdict; per pose below 32 poses it stops at the
+first failed criterion). Pure numpy (`check_poses`) stays
 the reference: test/test_fast_check.py holds the two to 1e-12 on random poses and the thesis
 trajectories.
 
@@ -45,10 +46,18 @@ verdict bit but wrench_infeasible is exact; `check`/`check_batch` take tensions,
 feasibility of such poses from `check_poses` (flag `reference_fallback`). m != 8 raises
 ValueError.
 
-Threads: `check_batch`/`safe_batch` use numba's prange over chunks of 256 poses; the one-core
-figure is measured with `numba.set_num_threads(1)` (`cdpm_twin.tools.bench`). The compiled
+Batches: `check_rows`/`check_batch`/`safe_batch` of SIMD_MIN_POSES (32) poses or more run
+the kernel of `batch_check`, vectorised ACROSS poses (blocks of 16 poses, branch-free, same
+figures to ~1e-15; a pose it cannot prove equal is recomputed here per pose, ~1 in 20,000
+random poses): ~4x the per-pose loop on one core. `check_rows(poses, kernel='per_pose')`
+keeps the plain per-pose loop.
+
+Threads: the batch kernels use numba's prange over chunks of 256 poses; the one-core figure
+is measured with `numba.set_num_threads(1)` (`cdpm_twin.tools.bench`). The compiled
 functions are cached on disk (numba cache=True: next to this file when writable, else numba's
-per-user cache directory); a cold compile takes ~20-40 s, a cached load < 1 s.
+per-user cache directory); a cold compile takes ~20-40 s for this file's kernels and ~75-100
+s more for the SIMD batch kernel (again as much for its parallel variant, compiled on first
+use with more than one thread); a cached load < 1 s.
 """
 from __future__ import annotations
 
@@ -1136,6 +1145,8 @@ class FastChecker:
         self._pairs = np.stack([model.pair_first, model.pair_second], axis=1).astype(np.int64)
         self._rsum = np.array(model.pair_radius_sum_m, dtype=float)
         self.width = O_CLEAR + len(self.pair_names)
+        self.sweeps = 8             # most Jacobi sweeps of the SIMD kernel (batch_check)
+        self.last_redo_count = 0
 
     # -- one pose ---------------------------------------------------------------------------
     def check_row(self, pose) -> np.ndarray:
@@ -1168,14 +1179,45 @@ class FastChecker:
         return out
 
     # -- batches ----------------------------------------------------------------------------
-    def check_rows(self, poses) -> np.ndarray:
-        """Packed rows (P, width) of poses (P, 7), reference fallback applied."""
+    # batches of at least this many poses go through the across-poses SIMD kernel
+    SIMD_MIN_POSES = 32
+
+    def check_rows(self, poses, kernel: str = 'auto') -> np.ndarray:
+        """Packed rows (P, width) of poses (P, 7), reference fallback applied.
+
+        kernel: 'simd' (`batch_check`: blocks of poses, vectorised across poses; the rare
+        pose it cannot prove equal to the per-pose result is recomputed per pose),
+        'per_pose' (the per-pose kernel in a loop), or 'auto' (simd from SIMD_MIN_POSES
+        poses on). The figures agree to ~1e-15, not bit for bit. `last_redo_count`: poses
+        the SIMD kernel handed to the per-pose kernel in the last call."""
         poses = np.ascontiguousarray(poses, dtype=np.float64)
         if poses.ndim != 2 or poses.shape[1] != 7:
             raise ValueError(f'poses: expected shape (P, 7), got {poses.shape}')
-        rows = np.empty((poses.shape[0], self.width))
-        kernel = check_many if _serial(poses.shape[0]) else check_many_parallel
-        bad = kernel(poses, self._geo, self._segs, self._pairs, self._rsum, rows)
+        if kernel not in ('auto', 'simd', 'per_pose'):
+            raise ValueError(f"kernel: 'auto', 'simd' or 'per_pose', got {kernel!r}")
+        count = poses.shape[0]
+        rows = np.empty((count, self.width))
+        args = (poses, self._geo, self._segs, self._pairs, self._rsum, rows)
+        self.last_redo_count = 0
+        if kernel == 'simd' or (kernel == 'auto' and count >= self.SIMD_MIN_POSES):
+            from . import batch_check
+            redo = np.zeros(count, dtype=np.uint8)
+            if _serial(count):
+                bad, _n = batch_check.check_rows_simd(*args, redo, self.sweeps,
+                                                     batch_check.STAGE_OUTPUT)
+            else:
+                bad, _n = batch_check.check_rows_simd_parallel(*args, redo, self.sweeps)
+            if bad < 0:
+                again = np.flatnonzero(redo)
+                self.last_redo_count = int(again.size)
+                if again.size:
+                    sub = np.empty((again.size, self.width))
+                    check_many(poses[again], self._geo, self._segs, self._pairs,
+                               self._rsum, sub)
+                    rows[again] = sub
+        else:
+            run = check_many if _serial(count) else check_many_parallel
+            bad = run(*args)
         if bad >= 0:
             raise ValueError(f'poses: contains NaN or inf (first at pose {bad})')
         fallback = np.flatnonzero(rows[:, O_FALLBACK] != 0.0)
@@ -1216,10 +1258,14 @@ class FastChecker:
         return out
 
     def safe_batch(self, poses) -> np.ndarray:
-        """(...) bool: safe poses, the verdict only (stops at the first failed criterion)."""
+        """(...) bool: safe poses. Below SIMD_MIN_POSES poses the verdict only, per pose
+        (stops at the first failed criterion); from there on the SIMD full check (faster)."""
         poses = as_pose_batch(poses)
         batch = poses.shape[:-1]
         flat = np.ascontiguousarray(poses.reshape(-1, 7))
+        if flat.shape[0] >= self.SIMD_MIN_POSES:
+            # the full SIMD check of a batch costs less than the per-pose early-out verdict
+            return (self.check_rows(flat)[:, O_BITS] == 0).reshape(batch)
         out = np.empty(flat.shape[0], dtype=np.int8)
         kernel = safe_many if _serial(flat.shape[0]) else safe_many_parallel
         kernel(flat, self._geo, self._segs, self._pairs, self._rsum, out)
@@ -1266,6 +1312,7 @@ def warm_up(manipulator: Manipulator | None = None) -> float:
     pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
     checker.check(pose)
     checker.check_rows(pose[None])
+    checker.check_rows(np.repeat(pose[None], checker.SIMD_MIN_POSES, axis=0))
     checker.safe_batch(pose[None])
     checker.safe(pose)
     checker.actuator_rates(pose, np.zeros(7))
