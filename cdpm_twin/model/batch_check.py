@@ -62,6 +62,11 @@ from .fast_check import (_BOUND_SLACK, _CONSTRAINT_TOLERANCE, _JACOBI_TOLERANCE2
 
 from ._batch_generated import LANES as _GENERATED_LANES
 from ._batch_generated import jacobi_sweep, jacobi_unconverged, qr_triangle
+from .numba_cache import drop_stale_cache
+
+# the kernels freeze fast_check's constants and inline _batch_generated's functions: an edit
+# of either must not run stale cached code
+drop_stale_cache(__file__, ('fast_check.py', '_batch_generated.py'))
 
 __all__ = ['LANES', 'DEFAULT_SWEEPS', 'check_rows_simd']
 

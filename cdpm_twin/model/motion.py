@@ -135,6 +135,7 @@ from .collision import collision_model
 from .kinematics import (inverse_kinematics, jacobian_conditioning, jacobian_twist,
                          structure_matrix)
 from .manipulator import Manipulator
+from .numba_cache import drop_stale_cache
 from .pose import as_pose_batch, euler_rate_matrix, rotation_matrix
 from .safety import SafetyReport, SafetyThresholds, check_poses
 from .segments import segment_distance, segment_distance_kernel
@@ -919,26 +920,8 @@ def _check_motion_numpy(manip, x0, x1, thr, tol, criteria, budget, report):
 # numba path
 # ----------------------------------------------------------------------------------------
 
-def _drop_stale_cache() -> None:
-    """numba's on-disk cache of this module is keyed on this file only, but the kernels
-    inline `segments.segment_distance_kernel`: drop the cached index when segments.py is
-    newer, so an edit there can never run stale compiled code."""
-    import glob
-    import os
-    here = os.path.dirname(os.path.abspath(__file__))
-    try:
-        source_time = os.path.getmtime(os.path.join(here, 'segments.py'))
-    except OSError:
-        return
-    for index in glob.glob(os.path.join(here, '__pycache__', 'motion.*.nbi')):
-        try:
-            if os.path.getmtime(index) < source_time:
-                os.remove(index)
-        except OSError:
-            pass
-
-
-_drop_stale_cache()
+# the kernels inline segments.segment_distance_kernel: an edit there must not run stale code
+drop_stale_cache(__file__, ('segments.py',))
 # cached on disk (a cold compile takes 10-15 s, which every node start would otherwise pay)
 _NB = dict(cache=True, fastmath=False, error_model='numpy')
 # helpers are only called from numba code: no Python wrapper to compile
