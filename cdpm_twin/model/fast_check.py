@@ -430,14 +430,9 @@ def _make_work(n_caps, n_pairs):
 # ---------------------------------------------------------------------------------------------
 # The stages of one pose.
 
-@numba.njit(**_JIT)
-def _kinematics(pose, geo, segs, work, row):
-    """IK into row (q, limit flags), capsule segments, b_i, u_i, A^T, column 6 of J.
-    Returns R (row-major, 9 values) and R u23 as a 12-tuple."""
-    caps, offsets, units, M, col6 = work[W_CAPS], work[W_OFFSETS], work[W_UNITS], \
-        work[W_M], work[W_COL6]
-    x, y, z = pose[0], pose[1], pose[2]
-    s23 = pose[6]
+@numba.njit(**_INLINE)
+def _body_rotation(pose, geo):
+    """R = Rx Ry Rz of the pose's angles (row-major, 9 values) and R u23 (3): a 12-tuple."""
     cx, cy, cz = math.cos(pose[3]), math.cos(pose[4]), math.cos(pose[5])
     sx, sy, sz = math.sin(pose[3]), math.sin(pose[4]), math.sin(pose[5])
     r00 = cy * cz
@@ -453,15 +448,35 @@ def _kinematics(pose, geo, segs, work, row):
     awx = r00 * ax23 + r01 * ay23 + r02 * az23
     awy = r10 * ax23 + r11 * ay23 + r12 * az23
     awz = r20 * ax23 + r21 * ay23 + r22 * az23
+    return (r00, r01, r02, r10, r11, r12, r20, r21, r22, awx, awy, awz)
+
+
+@numba.njit(**_INLINE)
+def _anchor_offset(geo, k, s23, rot):
+    """b_k = B_k - O2 in CS1 (m): R (r_k + s23 u23 [k on body 3])."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot[:9]
+    up = geo[G_UPPER + k]
+    lx = geo[G_LOCAL + 3 * k] + s23 * geo[G_AXIS] * up
+    ly = geo[G_LOCAL + 3 * k + 1] + s23 * geo[G_AXIS + 1] * up
+    lz = geo[G_LOCAL + 3 * k + 2] + s23 * geo[G_AXIS + 2] * up
+    return (r00 * lx + r01 * ly + r02 * lz, r10 * lx + r11 * ly + r12 * lz,
+            r20 * lx + r21 * ly + r22 * lz)
+
+
+@numba.njit(**_JIT)
+def _kinematics(pose, geo, segs, work, row):
+    """IK into row (q, limit flags), capsule segments, b_i, u_i, A^T, column 6 of J.
+    Returns R (row-major, 9 values) and R u23 as a 12-tuple."""
+    caps, offsets, units, M, col6 = work[W_CAPS], work[W_OFFSETS], work[W_UNITS], \
+        work[W_M], work[W_COL6]
+    x, y, z = pose[0], pose[1], pose[2]
+    s23 = pose[6]
+    rot = _body_rotation(pose, geo)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, awx, awy, awz = rot
     lmin, lmax = geo[G_LMIN], geo[G_LMAX]
     for k in range(8):
         up = geo[G_UPPER + k]
-        lx = geo[G_LOCAL + 3 * k] + s23 * ax23 * up
-        ly = geo[G_LOCAL + 3 * k + 1] + s23 * ay23 * up
-        lz = geo[G_LOCAL + 3 * k + 2] + s23 * az23 * up
-        bx = r00 * lx + r01 * ly + r02 * lz
-        by = r10 * lx + r11 * ly + r12 * lz
-        bz = r20 * lx + r21 * ly + r22 * lz
+        bx, by, bz = _anchor_offset(geo, k, s23, rot)
         offsets[k, 0] = bx
         offsets[k, 1] = by
         offsets[k, 2] = bz
@@ -506,7 +521,7 @@ def _kinematics(pose, geo, segs, work, row):
     caps[last, 3] = x + col * awx
     caps[last, 4] = y + col * awy
     caps[last, 5] = z + col * awz
-    return (r00, r01, r02, r10, r11, r12, r20, r21, r22, awx, awy, awz)
+    return rot
 
 
 @numba.njit(**_JIT)
@@ -948,29 +963,19 @@ def rates_one(pose, pose_rate, geo, out):
     qdot_k = -(v + omega x b_k + s23' R u23 [k on body 3]) . u_k with omega = E(phi) phi',
     qdot_9 = s23'. A zero-length cable has u_k = 0, hence qdot_k = 0, as in numpy."""
     x, y, z, s23 = pose[0], pose[1], pose[2], pose[6]
-    cx, cy, cz = math.cos(pose[3]), math.cos(pose[4]), math.cos(pose[5])
-    sx, sy, sz = math.sin(pose[3]), math.sin(pose[4]), math.sin(pose[5])
-    r00, r01, r02 = cy * cz, -cy * sz, sy
-    r10, r11, r12 = cx * sz + sx * sy * cz, cx * cz - sx * sy * sz, -sx * cy
-    r20, r21, r22 = sx * sz - cx * sy * cz, sx * cz + cx * sy * sz, cx * cy
-    ax23, ay23, az23 = geo[G_AXIS], geo[G_AXIS + 1], geo[G_AXIS + 2]
-    awx = r00 * ax23 + r01 * ay23 + r02 * az23
-    awy = r10 * ax23 + r11 * ay23 + r12 * az23
-    awz = r20 * ax23 + r21 * ay23 + r22 * az23
+    rot = _body_rotation(pose, geo)
+    awx, awy, awz = rot[9], rot[10], rot[11]
+    cx, sx = math.cos(pose[3]), math.sin(pose[3])
     vx, vy, vz = pose_rate[0], pose_rate[1], pose_rate[2]
     dpx, dpy, dpz, ds = pose_rate[3], pose_rate[4], pose_rate[5], pose_rate[6]
-    # omega = e_x phi_x' + Rx e_y phi_y' + Rx Ry e_z phi_z' (pose.euler_rate_matrix), CS1
-    wx = dpx + sy * dpz
-    wy = cx * dpy - sx * cy * dpz
-    wz = sx * dpy + cx * cy * dpz
+    # omega = e_x phi_x' + Rx e_y phi_y' + Rx Ry e_z phi_z' (pose.euler_rate_matrix), CS1;
+    # Rx Ry e_z is R's last column (r02, r12, r22)
+    wx = dpx + rot[2] * dpz
+    wy = cx * dpy + rot[5] * dpz
+    wz = sx * dpy + rot[8] * dpz
     for k in range(8):
         up = geo[G_UPPER + k]
-        lx = geo[G_LOCAL + 3 * k] + s23 * ax23 * up
-        ly = geo[G_LOCAL + 3 * k + 1] + s23 * ay23 * up
-        lz = geo[G_LOCAL + 3 * k + 2] + s23 * az23 * up
-        bx = r00 * lx + r01 * ly + r02 * lz
-        by = r10 * lx + r11 * ly + r12 * lz
-        bz = r20 * lx + r21 * ly + r22 * lz
+        bx, by, bz = _anchor_offset(geo, k, s23, rot)
         ex = geo[G_FRAME + 3 * k] - (x + bx)
         ey = geo[G_FRAME + 3 * k + 1] - (y + by)
         ez = geo[G_FRAME + 3 * k + 2] - (z + bz)
@@ -1303,8 +1308,9 @@ class FastChecker:
         rows[:, O_BITS] = bits
 
 
-def warm_up(manipulator: Manipulator | None = None) -> float:
-    """Compile (or load from the cache) every kernel; returns the seconds it took."""
+def warm_up(manipulator: Manipulator | None = None, parallel: bool = False) -> float:
+    """Compile (or load from the cache) every kernel (with parallel, also the threaded batch
+    kernels); returns the seconds it took."""
     import time
     from .manipulator import thesis_manipulator
     start = time.perf_counter()
@@ -1316,4 +1322,9 @@ def warm_up(manipulator: Manipulator | None = None) -> float:
     checker.safe_batch(pose[None])
     checker.safe(pose)
     checker.actuator_rates(pose, np.zeros(7))
+    if parallel and numba.config.NUMBA_NUM_THREADS > 1:
+        many = np.repeat(pose[None], 4 * _CHUNK, axis=0)   # above _serial's limit
+        checker.check_rows(many)
+        checker.check_rows(many, kernel='per_pose')
+        checker.safe_batch(many)
     return time.perf_counter() - start

@@ -181,7 +181,10 @@ def evaluate_strokes(manipulator: Manipulator, poses6, strokes,
     if thresholds is not None and thresholds != checker.thresholds:
         raise ValueError(f'evaluate_strokes: thresholds {thresholds} differ from the '
                          f"checker's {checker.thresholds}")
-    figures = checker.check_batch(poses)
+    # the per-pose kernel: a stroke search is tens of poses, and a node must not depend on the
+    # batch kernel's compile (minutes when its cache is cold)
+    rows = checker.check_rows(poses.reshape(-1, 7), kernel='per_pose')
+    figures = checker.rows_to_dict(rows, poses.shape[:-1])
     return stroke_margins(_CompiledFigures(
         thresholds=checker.thresholds, min_clearance_m=figures['min_clearance_m'],
         force_closure_margin=figures['force_closure_margin'], sigma_min=figures['sigma_min'],
