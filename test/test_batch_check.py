@@ -8,10 +8,11 @@ import pytest
 
 from cdpm_twin.model import batch_check, fast_check
 from cdpm_twin.model.fast_check import FastChecker
-from cdpm_twin.model.manipulator import load_manipulator, package_share_path, thesis_manipulator
+from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import SafetyThresholds
 
-from test_fast_check import TOL, assert_agrees, close, random_poses, thesis_poses
+from test_fast_check import (TOL, assert_agrees, close, random_poses, rigid_robot_poses,
+                             thesis_poses)
 
 
 @pytest.fixture(scope='module')
@@ -100,12 +101,7 @@ def test_unconverged_jacobi_is_redone(manipulator, poses):
 
 
 def test_rigid_robot():
-    manip = load_manipulator(package_share_path('params', 'rigid_8cable_robot.yaml'))
-    rng = np.random.default_rng(7)
-    count = 2000
-    poses = np.column_stack([rng.uniform(1.5, 4.5, count), rng.uniform(1, 3, count),
-                             rng.uniform(0.5, 2.5, count), rng.uniform(-0.4, 0.4, (count, 3)),
-                             np.full(count, 0.3)])
+    manip, poses = rigid_robot_poses(2000)
     checker = FastChecker(manip)
     figures = simd_figures(checker, poses)
     ref = assert_agrees(manip, SafetyThresholds(), poses, figures)

@@ -166,13 +166,19 @@ def test_external_wrench(manipulator, poses):
                   external_wrench=np.broadcast_to(wrench, (len(sample), 6)))
 
 
-def test_rigid_robot():
+def rigid_robot_poses(count, seed=7):
+    """The rigid 8-cable robot (params/rigid_8cable_robot.yaml) and poses (count, 7) in its
+    frame: x in [1.5, 4.5], y in [1, 3], z in [0.5, 2.5] m, angles +-0.4 rad, s23 = 0.3 m."""
     manip = load_manipulator(package_share_path('params', 'rigid_8cable_robot.yaml'))
-    rng = np.random.default_rng(7)
-    count = 500
+    rng = np.random.default_rng(seed)
     poses = np.column_stack([rng.uniform(1.5, 4.5, count), rng.uniform(1, 3, count),
                              rng.uniform(0.5, 2.5, count), rng.uniform(-0.4, 0.4, (count, 3)),
                              np.full(count, 0.3)])
+    return manip, poses
+
+
+def test_rigid_robot():
+    manip, poses = rigid_robot_poses(500)
     checker = FastChecker(manip)
     ref = assert_agrees(manip, SafetyThresholds(), poses, checker.check_batch(poses))
     assert ref.safe.any()
