@@ -36,7 +36,6 @@ from rclpy.event_handler import QoSSubscriptionEventType, UnsupportedEventTypeEr
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
 
 # The QoS of a draining subscription: reliable (only reliable writers match, so every loss is
 # the writer's, and DDS reports it) and a reader queue so deep that it never overflows (that
@@ -70,8 +69,9 @@ class DrainingSubscription:
                     where the RMW has none, sequence gaps while one publisher is matched
                     (`lost_source` 'sequence_gaps')
 
-    Messages are taken serialised and deserialised only when handled: one discarded under
-    overload costs a take only. With `yield_to` (another draining subscription of the node,
+    Messages are taken deserialised: with rclpy 7.1.6 a take of a JointState costs ~16 us, a
+    serialised take ~18 us plus ~35 us for deserialize_message, so a serialised take would not
+    even make a discarded message cheaper (measured in-process). With `yield_to` (another draining subscription of the node,
     e.g. the monitor's pose_to_check for its command-topic subscriptions), this one takes (and
     counts) but handles nothing while the other has messages waiting: it never delays the
     other's work by more than one handled message.
@@ -83,7 +83,7 @@ class DrainingSubscription:
 
     def __init__(self, node: Node, msg_type, topic: str, handler, qos=RECEIVE_QOS,
                  keep_newest: int = BACKLOG_KEEP_NEWEST, budget_s: float = BACKLOG_BUDGET_S,
-                 resume_period_s: float = 0.005,
+                 resume_period_s: float = 0.02,
                  yield_to: 'DrainingSubscription | None' = None):
         self.received = 0
         self.overload = 0
@@ -94,12 +94,11 @@ class DrainingSubscription:
         self._without_info = 0                  # taken since then by the executor (no info)
         self._single_publisher = False
         self._handler = handler
-        self._msg_type = msg_type
         self._yield_to = yield_to
         self._budget_s = float(budget_s)
         self._queue = collections.deque(maxlen=int(keep_newest))
-        self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos,
-                                                     raw=True)
+        self._paused = False                    # budget used up: the timer resumes (_work)
+        self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos)
         # The message_lost event is taken by this subscription's timer, not by the executor:
         # with it as an executor event (SubscriptionEventCallbacks) the EventsExecutor of rclpy
         # 7.1.6 missed some of the last losses of a flood, and a node sometimes stopped running
@@ -143,9 +142,13 @@ class DrainingSubscription:
         self._queue.append(msg)
 
     def _take_backlog(self) -> None:
+        """Take what waits in the DDS queue, at most `keep_newest` messages a call: after a
+        stall the deep reader queue can hold tens of thousands, and taking them all in one
+        callback (~10 us each) would keep timers (/diagnostics) waiting for a second; the rest
+        stays queued in DDS (not lost) for the next call."""
         sub = self.subscription
         handle = sub.handle
-        while True:
+        for _ in range(self._queue.maxlen):
             with handle:
                 taken = handle.take_message(sub.msg_type, sub.raw)
             if taken is None:
@@ -169,6 +172,10 @@ class DrainingSubscription:
     def _on_message(self, msg) -> None:
         self._without_info += 1
         self._put(msg)
+        if self._paused:
+            # a callback used up its budget: until the timer resumes, message events only
+            # queue (cheap), so that the executor reaches the timers queued behind them
+            return
         self._work()
 
     def _work(self) -> None:
@@ -185,7 +192,9 @@ class DrainingSubscription:
         self._take_backlog()
         queue = self._queue
         while queue:
-            self._handler(deserialize_message(queue.popleft(), self._msg_type))
+            self._handler(queue.popleft())
             if time.monotonic() > deadline:
+                self._paused = True
                 return
             self._take_backlog()
+        self._paused = False
