@@ -38,8 +38,9 @@ def install(tmp_path_factory):
     env = dict(item.split('=', 1) for item in dump.decode().split('\0') if '=' in item)
     assert str(work / 'install') in env.get('AMENT_PREFIX_PATH', '')
     # the installed copy has a numba cache of its own: fill it once, as the set-up scripts do
-    subprocess.run([sys.executable, '-m', 'cdpm_twin.tools.warm_up'], env=env, cwd=work,
-                   check=True, timeout=300, capture_output=True)
+    # (the nodes' kernels: the batch kernels take minutes and no executable here needs them)
+    subprocess.run([sys.executable, '-m', 'cdpm_twin.tools.warm_up', '--nodes'], env=env,
+                   cwd=work, check=True, timeout=300, capture_output=True)
     return work, env
 
 

@@ -153,8 +153,9 @@ def run_trajectory(folder, domain_id, namespaces=None):
         for proc in procs.values():
             stop(proc)
     rows = approved_rows(approved)
+    # trajectory steps only: warm-up commands are stamped (0, n), and n can equal CODE
     steps = sorted(int(r['stamp'].split('.')[0]) for r in rows
-                   if int(r['stamp'].split('.')[1]) == CODE)
+                   if not r['stamp'].startswith('0.') and int(r['stamp'].split('.')[1]) == CODE)
     return steps, rows
 
 

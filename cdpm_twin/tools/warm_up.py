@@ -1,22 +1,29 @@
-"""Compile the numba kernels (fast check, motion check) into numba's on-disk cache.
+"""Compile the numba kernels (fast check, motion check, batch kernels) into numba's on-disk cache.
 
-  python -m cdpm_twin.tools.warm_up
+  python -m cdpm_twin.tools.warm_up [--nodes]
 
-A cold compile takes 2-4 min (most of it the SIMD batch kernel); every node start after it loads the cache in about a second.
-The set-up scripts run this once, so that no node's start-up (and no test's discovery wait)
-pays for the compile.
+A cold compile takes 2-6 min, most of it the SIMD batch kernels (serial and threaded); with
+--nodes only what the nodes run (the per-pose check and the motion check, ~30 s). Every start
+after it loads the cache in about a second. The set-up scripts run this once, so that no
+node's start-up (and no test's discovery wait) pays for the compile.
 """
+import argparse
 import sys
 import time
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--nodes', action='store_true',
+                        help="only the nodes' kernels (per-pose and motion check)")
+    options = parser.parse_args(argv)
     from ..model.command_check import CommandChecker
+    from ..model.fast_check import warm_up
     from ..model.manipulator import thesis_manipulator
     start = time.perf_counter()
-    from ..model.fast_check import warm_up
     CommandChecker(thesis_manipulator()).warm_up()
-    warm_up(thesis_manipulator(), parallel=True)      # and the batch kernels
+    if not options.nodes:
+        warm_up(thesis_manipulator(), parallel=True)      # and the batch kernels
     print(f'numba kernels ready in {time.perf_counter() - start:.1f} s')
     return 0
 
