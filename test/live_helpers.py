@@ -187,11 +187,13 @@ class Probe:
                 self.lock.wait(min(left, 0.05))
 
     def wait_discovery(self, timeout: float = 15.0):
-        """Until both nodes subscribe to the commands and publish what the probe records."""
+        """Until the kinematics node subscribes to the commands, the monitor to the poses to
+        check and the rejection notices, and both publish what the probe records."""
         def ready():
-            return (self.pose_pub.get_subscription_count() >= 2
-                    and self.pose6_pub.get_subscription_count() >= 2
+            return (self.pose_pub.get_subscription_count() >= 1
+                    and self.pose6_pub.get_subscription_count() >= 1
                     and self.check_pub.get_subscription_count() >= 1
+                    and rejections_connected(self.node)
                     and self.node.count_publishers('verdict') >= 1
                     and self.node.count_publishers('clearances') >= 1
                     and self.node.count_publishers('candidate_setpoints') >= 1)
@@ -225,6 +227,13 @@ class Probe:
                         return status
             return None
         return self.wait_for(found, timeout, f'status {name!r}')
+
+
+def rejections_connected(node) -> bool:
+    """The kinematics node publishes rejection notices and the monitor subscribes to them."""
+    from cdpm_twin.nodes.messages import REJECTION_TOPIC
+    return (node.count_publishers(REJECTION_TOPIC) >= 1
+            and node.count_subscribers(REJECTION_TOPIC) >= 1)
 
 
 def verdict_values(status) -> dict:

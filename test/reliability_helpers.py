@@ -34,7 +34,8 @@ import sys
 import threading
 import time
 
-from live_helpers import read_jsonl, wait_until  # noqa: E402 - shared with the live tests
+from live_helpers import (read_jsonl, rejections_connected,  # noqa: E402,F401 - shared
+                          wait_until)
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TEST_DIR = os.path.dirname(os.path.abspath(__file__))

@@ -1,9 +1,9 @@
 """Malformed commands, refused parameter changes, bad parameter files, a rogue publisher:
 against the real kinematics_node and safety_monitor processes over DDS (no mocks).
 
-Rejections: the kinematics node drops a malformed command (and counts it on /diagnostics); the
-safety monitor validates the same command topics itself and publishes 'rejected: <reason>' on
-verdict. Nothing of a malformed command may reach approved_setpoints (checked by the recorder
+Rejections: the kinematics node drops a malformed command (and counts it on /diagnostics) and
+sends the monitor a notice on rejected_commands; the safety monitor publishes
+'rejected: <reason>' on verdict (and validates pose_to_check and the notices themselves). Nothing of a malformed command may reach approved_setpoints (checked by the recorder
 process), and both nodes must go on approving good commands.
 """
 import math
@@ -21,7 +21,8 @@ from rcl_interfaces.srv import GetParameters, SetParameters
 from sensor_msgs.msg import JointState
 
 from cdpm_twin.model.pose import POSE_NAMES, quaternion_to_euler_xyz
-from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
+from cdpm_twin.nodes.messages import (REJECTION_TOPIC, pose_joint_state, rejection_notice,
+                                      stamp_text)
 from live_helpers import (REPO_ROOT, Twin, node_env, params_path, read_log, status_values,
                           verdict_values)
 
@@ -95,6 +96,11 @@ BAD_COMMANDS = [
     # the monitor trusts no input, not even the kinematics node's
     ('bad_pose_to_check', 'pose_to_check', lambda s: joint_state(
         s, position=[5.0, 5.0, math.nan, 0.0, 0.0, 0.0, 2.5]), "position of 'z' is nan"),
+    # nor a rejection notice that names a topic the kinematics node does not validate
+    ('bad_rejection_notice', 'rejected_commands', lambda s: rejection_notice(
+        'pose_to_check', s, 'forged', 'x'), "rejection notice: topic 'pose_to_check' is not one"),
+    ('notice_without_reason', 'rejected_commands', lambda s: rejection_notice(
+        'pose_command', s, '', 'x'), 'rejection notice: reason must be one printable line'),
 ]
 
 
@@ -123,6 +129,16 @@ def twin(tmp_path_factory):
 
 
 def publisher(twin, topic):
+    if topic == REJECTION_TOPIC:
+        if not hasattr(twin, 'notice_pub'):   # a forger of rejection notices
+            from diagnostic_msgs.msg import DiagnosticStatus
+            from live_helpers import wait_until
+            from cdpm_twin.nodes.kinematics_node import REJECTION_QOS
+            twin.notice_pub = twin.probe.node.create_publisher(DiagnosticStatus, topic,
+                                                               REJECTION_QOS)
+            wait_until(lambda: twin.notice_pub.get_subscription_count() >= 1, 10.0,
+                       what='the monitor on rejected_commands')
+        return twin.notice_pub
     return {'pose_command': twin.probe.pose_pub, 'pose_command_6dof': twin.probe.pose6_pub,
             'pose_to_check': twin.probe.check_pub}[topic]
 
@@ -145,7 +161,7 @@ def test_bad_command_is_rejected_with_its_reason(twin, index):
 
 def test_rejections_are_counted_and_nothing_is_approved(twin):
     count = {t: sum(1 for c in BAD_COMMANDS if c[1] == t)
-             for t in ('pose_command', 'pose_command_6dof', 'pose_to_check')}
+             for t in ('pose_command', 'pose_command_6dof', 'pose_to_check', REJECTION_TOPIC)}
     since = time.monotonic()
     monitor = status_values(twin.probe.wait_status(
         'cdpm_twin/safety_monitor: verdicts', lambda s: True, timeout=3.0, since=since))
@@ -156,6 +172,10 @@ def test_rejections_are_counted_and_nothing_is_approved(twin):
         'cdpm_twin/kinematics_node: commands', lambda s: True, timeout=3.0, since=since))
     assert int(kinematics['dropped_pose_command']) == count['pose_command']
     assert int(kinematics['dropped_pose_command_6dof']) == count['pose_command_6dof']
+    # one notice per command the kinematics node dropped, plus the forged ones
+    assert int(monitor['rejection_notices']) == (
+        count['pose_command'] + count['pose_command_6dof'] + count[REJECTION_TOPIC])
+    assert int(monitor['rejection_notices_dropped']) == 0
     # no bad command produced a pose to check, candidates or an approval
     assert not [m for _, m in twin.probe.candidates if m.header.stamp.nanosec == BAD_CODE]
     assert not [m for _, m in twin.probe.clearances if m.header.stamp.nanosec == BAD_CODE]

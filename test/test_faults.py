@@ -158,11 +158,11 @@ def suite(tmp_path_factory):
 def test_kill_each_node_under_a_1khz_stream(suite):
     s = suite
     s.wait_monitor_ready()
-    wait_until(lambda: s.probe.pose_pub.get_subscription_count() >= 2, 30.0,
+    wait_until(lambda: s.probe.pose_pub.get_subscription_count() >= 1, 30.0,
                what='kinematics node')
     stream_out = os.path.join(s.folder, 'stream.jsonl')
     streamer = spawn_streamer(stream_out, s.log('streamer'), 1000.0, STREAM_S, CODE,
-                              DOMAIN_ID, wait_subscribers=2)
+                              DOMAIN_ID, wait_subscribers=1)
     figures = {}
     try:
         wait_until(lambda: len(s.stream_rows()) >= 200, 30.0, what='approvals to flow')

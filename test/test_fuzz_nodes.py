@@ -45,6 +45,7 @@ from cdpm_twin.nodes.messages import (MalformedCommand, parse_pose_joint_state,
                                       parse_pose_stamped, stamp_text)
 from reliability_helpers import (KINEMATICS_STATUS, LONG, MONITOR_STATUS, REPO_ROOT,
                                  LightProbe, approved_rows, module_domain, read_log,
+                                 rejections_connected,
                                  spawn_approved_recorder, spawn_kinematics, spawn_monitor, stop,
                                  values, verify_approved, wait_ready, wait_until)
 
@@ -276,9 +277,10 @@ class Running:
 
     def start(self):
         p = self.probe
-        wait_until(lambda: p.pose_pub.get_subscription_count() >= 2
-                   and p.pose6_pub.get_subscription_count() >= 2
+        wait_until(lambda: p.pose_pub.get_subscription_count() >= 1
+                   and p.pose6_pub.get_subscription_count() >= 1
                    and p.check_pub.get_subscription_count() >= 2
+                   and rejections_connected(p.node)
                    and p.node.count_publishers('verdict') >= 1, 30.0, what='discovery')
         wait_ready(self.recorded, 30.0)
         from cdpm_twin.nodes.messages import pose_joint_state

@@ -58,7 +58,7 @@ class Twin:
         self.recorder_lost = 0     # the recorder's lost total after the last run
 
     def start(self):
-        wait_until(lambda: self.probe.pose_pub.get_subscription_count() >= 2
+        wait_until(lambda: self.probe.pose_pub.get_subscription_count() >= 1
                    and self.probe.node.count_publishers('approved_setpoints') >= 1,
                    30.0, what='discovery')
         wait_ready(self.approved_path, 30.0)
@@ -92,7 +92,7 @@ class Twin:
                  'monitor': psutil.Process(self.monitor.pid)}
         streamer = spawn_streamer(out, os.path.join(self.folder, f'streamer_{self.runs}.log'),
                                   rate_hz, duration_s, code, DOMAIN_ID, start_k=start_k,
-                                  wait_subscribers=2)
+                                  wait_subscribers=1)
         try:
             wait_until(lambda: any(r.get('start') for r in read_jsonl(out)), 30.0,
                        what='the stream to start')
@@ -173,6 +173,14 @@ def report(name, run):
     print(f'{name}:', figures)
 
 
+def assert_no_rejections(run):
+    """Every streamed command is well-formed: none is dropped as malformed, so the monitor
+    gets no rejection notice and rejects nothing."""
+    assert run['kinematics'].get('dropped') == 0, run['kinematics']
+    assert run['monitor'].get('rejection_notices') == 0, run['monitor']
+    assert run['monitor'].get('rejected') == 0, run['monitor']
+
+
 def assert_bounded(run):
     for name, (first, peak, _) in run['rss'].items():
         assert peak - first <= RSS_GROWTH_MAX, f'{name} RSS grew {first} -> {peak}'
@@ -197,7 +205,7 @@ def one_khz(twin, duration_s):
     for key in ('dropped_overload',):
         assert run['kinematics'].get(key, 0) == 0
     assert run['monitor'].get('unchecked_overload', 0) == 0
-    assert run['monitor']['seen_pose_command'] + run['monitor']['unvalidated_overload'] == sent
+    assert_no_rejections(run)
     assert_bounded(run)
 
 
@@ -222,7 +230,7 @@ def flood(twin, duration_s):
     assert kin['received'] + kin['dropped_overload'] == sent, kin
     assert kin['forwarded'] == kin['received']
     assert mon['checked'] + mon['unchecked_overload'] == kin['forwarded'], (mon, kin)
-    assert mon['seen_pose_command'] + mon['unvalidated_overload'] == sent, mon
+    assert_no_rejections(run)
     # the test's recorder is a plain subscriber: what the monitor's writer overwrote before
     # the recorder acknowledged it, DDS reports to the recorder as lost
     lost = run['recorder_lost']

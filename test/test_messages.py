@@ -165,3 +165,45 @@ def test_parse_setpoints_any_order_and_errors():
 def test_stamp_text_and_names():
     assert stamp_text((12, 5)) == '12.000000005'
     assert actuator_names(2) == ('winch_1', 'winch_2', 'prismatic')
+
+
+def test_rejection_notice_round_trips():
+    from cdpm_twin.nodes.messages import (REJECTION_SOURCES, parse_rejection_notice,
+                                          rejection_notice)
+    for topic in REJECTION_SOURCES:
+        notice = parse_rejection_notice(rejection_notice(
+            topic, (12, 345), "position of 'y' is nan", 'thesis'))
+        assert (notice.topic, notice.stamp, notice.reason) == (
+            topic, '12.000000345', "position of 'y' is nan")
+
+
+def _notice(**values):
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    pairs = values.pop('pairs', None) or [KeyValue(key=k, value=v) for k, v in values.items()]
+    return DiagnosticStatus(values=pairs)
+
+
+def test_malformed_rejection_notice_is_rejected_with_its_reason():
+    from diagnostic_msgs.msg import KeyValue
+
+    from cdpm_twin.nodes.messages import notice_stamp, parse_rejection_notice
+    good = {'topic': 'pose_command', 'stamp': '1.000000002', 'reason': 'bad'}
+    cases = [
+        ({'topic': 'pose_command', 'stamp': '1.000000002'}, "missing key(s) 'reason'"),
+        ({**good, 'topic': 'approved_setpoints'}, "topic 'approved_setpoints' is not one of"),
+        ({**good, 'stamp': '1.2'}, "stamp '1.2' is not 'sec.nanosec'"),
+        ({**good, 'stamp': '1.000000002\n'}, "is not 'sec.nanosec'"),
+        ({**good, 'reason': ''}, 'reason must be one printable line'),
+        ({**good, 'reason': 'two\nlines'}, 'reason must be one printable line'),
+        ({**good, 'reason': 'x' * 401}, 'of 1 to 400 characters'),
+        ({'pairs': [KeyValue(key='topic', value='pose_command'),
+                    KeyValue(key='topic', value='pose_command_6dof')]}, "duplicate key 'topic'"),
+    ]
+    for values, expected in cases:
+        msg = _notice(**values)
+        with pytest.raises(MalformedCommand) as caught:
+            parse_rejection_notice(msg)
+        assert expected in caught.value.reason, (values, caught.value.reason)
+        assert caught.value.reason.startswith('rejection notice: ')
+    assert notice_stamp(_notice(**{**good, 'topic': 'x'})) == '1.000000002'
+    assert notice_stamp(_notice(**{**good, 'stamp': 'soon'})) == ''

@@ -8,12 +8,15 @@ Subscribes `pose_command` (sensor_msgs/JointState, 7-DOF) and `pose_command_6dof
 stroke, else the parameter `default_stroke_m`. A valid command is published, with the command's stamp, as
 `pose_to_check` (the resolved 7-DOF pose, for the safety monitor) and as `candidate_setpoints`
 (winch_1..winch_8, prismatic: cable lengths / stroke in m, q dot in m/s, tensions / zeta_9 in
-N). Candidates are NOT safe setpoints: only the safety monitor's `approved_setpoints` are.
+N) while some node subscribes to those (lazy: counted in `candidates_not_subscribed` when
+none does). Candidates are NOT safe setpoints: only the safety monitor's `approved_setpoints`
+are.
 
-A malformed command is dropped here, counted, and logged (throttled); the safety monitor
-subscribes to the same command topics, validates them with the same functions
-(`cdpm_twin.nodes.messages`) and publishes the 'rejected: ...' verdict. The node's own counts
-are on /diagnostics as 'cdpm_twin/kinematics_node: commands'.
+A malformed command is dropped here, counted, logged (throttled) and reported to the safety
+monitor on `rejected_commands` (topic, stamp, reason: `messages.rejection_notice`), which
+publishes the 'rejected: ...' verdict. (The monitor used to take every command a second time
+to find the malformed ones; that cost it ~200 us of CPU per command at 1 kHz.) The node's own
+counts are on /diagnostics as 'cdpm_twin/kinematics_node: commands'.
 
 Topics, QoS and parameters: msg_docs/topics.md, msg_docs/kinematics_node.md.
 Run:
@@ -41,8 +44,8 @@ from ..model.fast_check import FastChecker
 from ..model.safety import load_thresholds
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .node_runner import StartupError, spin_node
-from .messages import (MalformedCommand, PoseCommand, parse_pose_joint_state,
-                       parse_pose_stamped, pose_message, setpoint_message)
+from .messages import (REJECTION_TOPIC, MalformedCommand, PoseCommand, parse_pose_joint_state,
+                       parse_pose_stamped, pose_message, rejection_notice, setpoint_message)
 
 NODE_NAME = 'kinematics_node'
 STATUS_NAME = 'cdpm_twin/kinematics_node: commands'
@@ -52,6 +55,11 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                         reliability=ReliabilityPolicy.RELIABLE)
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE)
+# Rejection notices: reliable, volatile (a monitor that starts later must not reject old
+# commands again), deep enough for a flood of malformed commands; what the monitor cannot
+# take in time DDS reports to it as lost.
+REJECTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                           reliability=ReliabilityPolicy.RELIABLE)
 # The diagnostics timer runs a little faster than diagnostics_period_s, so that timer jitter
 # never makes a gap between two statuses longer than the period.
 DIAGNOSTICS_TIMER_FACTOR = 0.9
@@ -69,12 +77,15 @@ class KinematicsNode(Node):
         self._last_drop_reason = ''
         self._last_drop_time = -np.inf
         self._candidate_failures = 0
+        self._candidates_skipped = 0               # forwarded while no one subscribed
         self._last_level = None
         self._pose_pub = self.create_publisher(JointState, 'pose_to_check', STREAM_QOS)
         self._candidate_pub = self.create_publisher(JointState, 'candidate_setpoints',
                                                     STREAM_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                       DIAGNOSTICS_QOS)
+        self._rejection_pub = self.create_publisher(DiagnosticStatus, REJECTION_TOPIC,
+                                                    REJECTION_QOS)
         self._commands = [
             DrainingSubscription(self, JointState, 'pose_command', self._on_pose_command,
                                  RECEIVE_QOS),
@@ -147,6 +158,8 @@ class KinematicsNode(Node):
 
     # -- commands ------------------------------------------------------------------------------
     def _drop(self, topic: str, stamp, error: MalformedCommand) -> None:
+        self._rejection_pub.publish(rejection_notice(topic, stamp, error.reason,
+                                                     self._manipulator.name))
         self._dropped[topic] += 1
         self._last_drop_reason = f'{topic}: {error.reason}'
         self._last_drop_time = time.monotonic()
@@ -188,6 +201,11 @@ class KinematicsNode(Node):
         # The pose goes out first: the monitor's check is on the critical path, candidates not.
         self._pose_pub.publish(pose_message(command))
         self._forwarded += 1
+        if self._candidate_pub.get_subscription_count() == 0:
+            # nobody listens: rclpy would still build and serialise the message (~50 us of a
+            # ~300 us command at 1 kHz); computed again as soon as a subscriber is matched
+            self._candidates_skipped += 1
+            return
         try:
             report = self._fast.check(command.pose)
             rates = (None if command.pose_rate is None else
@@ -216,6 +234,7 @@ class KinematicsNode(Node):
                   'dropped_pose_command': self._dropped['pose_command'],
                   'dropped_pose_command_6dof': self._dropped['pose_command_6dof'],
                   'candidate_failures': self._candidate_failures,
+                  'candidates_not_subscribed': self._candidates_skipped,
                   'last_drop_reason': self._last_drop_reason,
                   'default_stroke_m': self.get_parameter('default_stroke_m').value,
                   'last_stroke_m': '' if self._last_stroke_m is None else self._last_stroke_m}

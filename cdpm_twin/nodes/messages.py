@@ -16,15 +16,23 @@ A malformed command raises `MalformedCommand`, whose `reason` says what is wrong
 Setpoints (`setpoint_message`): `sensor_msgs/JointState` with names winch_1 .. winch_m,
 prismatic; position = cable lengths / stroke (m), velocity = q dot (m/s) or empty, effort =
 cable tensions / prismatic joint force zeta_9 (N, NaN where no feasible tensions exist).
+
+Rejection notices (`rejection_notice` / `parse_rejection_notice`): what the kinematics node,
+which validates every command, tells the safety monitor on `rejected_commands` of a malformed
+command it dropped (`diagnostic_msgs/DiagnosticStatus`: the command's topic, stamp and the
+reason), so that the monitor, the only publisher of verdicts, can reject it with its reason
+without taking every command a second time.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from typing import Optional, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import JointState
 
@@ -293,3 +301,62 @@ def pose_joint_state(pose, stamp=(0, 0), frame_id: str = 'world', pose_rate=None
     if pose_rate is not None:
         msg.velocity = np.asarray(pose_rate, dtype=float).reshape(POSE_SIZE)[order].tolist()
     return msg
+
+
+# -- rejection notices (kinematics node -> safety monitor) -------------------------------------
+REJECTION_TOPIC = 'rejected_commands'
+REJECTION_NAME = 'cdpm_twin/kinematics_node: rejected command'
+# the command topics whose malformed commands the kinematics node reports
+REJECTION_SOURCES = ('pose_command', 'pose_command_6dof')
+REASON_MAX_CHARS = 400
+_STAMP_TEXT = re.compile(r'-?[0-9]{1,10}\.[0-9]{9}')
+
+
+@dataclasses.dataclass(frozen=True)
+class RejectionNotice:
+    """A malformed command the kinematics node dropped: its topic, stamp ('sec.nanosec') and
+    what is wrong with it (one line)."""
+
+    topic: str
+    stamp: str
+    reason: str
+
+
+def rejection_notice(topic: str, stamp, reason: str, hardware_id: str) -> DiagnosticStatus:
+    """The notice of a dropped malformed command: level ERROR, name `REJECTION_NAME`,
+    message = reason, values topic / stamp / reason. stamp: a Time message or (sec, nanosec)."""
+    return DiagnosticStatus(level=DiagnosticStatus.ERROR, name=REJECTION_NAME, message=reason,
+                            hardware_id=hardware_id,
+                            values=[KeyValue(key='topic', value=topic),
+                                    KeyValue(key='stamp', value=stamp_text(stamp)),
+                                    KeyValue(key='reason', value=reason)])
+
+
+def parse_rejection_notice(msg: DiagnosticStatus) -> RejectionNotice:
+    """The notice in `msg`; raises MalformedCommand if it is not one (anyone can publish on
+    the topic: a notice is trusted for nothing but the verdict text it asks for)."""
+    values = {}
+    for pair in msg.values:
+        if pair.key in values:
+            raise MalformedCommand(f'rejection notice: duplicate key {client_text(pair.key)}')
+        values[pair.key] = pair.value
+    missing = [k for k in ('topic', 'stamp', 'reason') if k not in values]
+    if missing:
+        raise MalformedCommand(f'rejection notice: missing key(s) {_quoted(missing)}')
+    topic, stamp, reason = values['topic'], values['stamp'], values['reason']
+    if topic not in REJECTION_SOURCES:
+        raise MalformedCommand(f'rejection notice: topic {client_text(topic)} is not one of '
+                               + ', '.join(REJECTION_SOURCES))
+    if not _STAMP_TEXT.fullmatch(stamp):
+        raise MalformedCommand(f"rejection notice: stamp {client_text(stamp)} is not "
+                               "'sec.nanosec'")
+    if not reason or len(reason) > REASON_MAX_CHARS or not reason.isprintable():
+        raise MalformedCommand('rejection notice: reason must be one printable line of 1 to '
+                               f'{REASON_MAX_CHARS} characters, got {client_text(reason)}')
+    return RejectionNotice(topic, stamp, reason)
+
+
+def notice_stamp(msg: DiagnosticStatus) -> str:
+    """The 'sec.nanosec' stamp of a (possibly malformed) notice, or '' if it has none."""
+    stamps = [pair.value for pair in msg.values if pair.key == 'stamp']
+    return stamps[0] if len(stamps) == 1 and _STAMP_TEXT.fullmatch(stamps[0]) else ''

@@ -10,10 +10,13 @@ passes through a collision or a singularity between two commands) and then
   forwards the kinematics node's candidates), and a verdict OK 'approved';
 - on failure: publishes nothing on `approved_setpoints` (the last approved setpoints stand) and
   a verdict ERROR 'veto: <first reason>' with every reason's figures;
-- always: `clearances` (the 84 pair clearances), throttled `markers`, counters for /diagnostics.
-It also subscribes to the command topics `pose_command` and `pose_command_6dof` to validate them
-itself with the same functions as the kinematics node, which drops malformed commands: a
-malformed command gets a verdict ERROR 'rejected: <what is wrong>' here.
+- always: `clearances` (the 84 pair clearances; lazily, only while some node subscribes),
+  throttled `markers`, counters for /diagnostics.
+A malformed command gets a verdict ERROR 'rejected: <what is wrong>' here: a malformed
+`pose_to_check` from this node's own validation, a malformed `pose_command` /
+`pose_command_6dof` from the notice on `rejected_commands` of the kinematics node, which
+validates every command and drops the malformed ones (`messages.rejection_notice`; a notice
+that is itself malformed is rejected with topic `rejected_commands`).
 
 /diagnostics (at least every diagnostics_period_s and on every change of a status' level or
 message): collision, singularity, limits (of the last checked command), command stream (rate,
@@ -45,7 +48,6 @@ import time
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
@@ -62,8 +64,8 @@ from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .markers import safety_markers
 from .node_runner import StartupError, spin_node
-from .messages import (MalformedCommand, parse_pose_joint_state, parse_pose_stamped,
-                       setpoint_message, stamp_text)
+from .messages import (REJECTION_TOPIC, MalformedCommand, notice_stamp, parse_pose_joint_state,
+                       parse_rejection_notice, setpoint_message, stamp_text)
 
 NODE_NAME = 'safety_monitor'
 VERDICT_NAME = 'cdpm_twin/safety_monitor'
@@ -274,15 +276,12 @@ class SafetyMonitor(Node):
         # approved pose, so skipping commands skips no part of the path
         self._pose_sub = DrainingSubscription(self, JointState, 'pose_to_check',
                                               self._on_pose_to_check, RECEIVE_QOS)
-        # the command topics, for 'rejected' verdicts, after the checks (yield_to): what does
-        # not fit is counted (unvalidated_overload) and gets no verdict here (nor is it ever
-        # approved)
-        self._command_subs = [
-            DrainingSubscription(self, JointState, 'pose_command', self._on_pose_command,
-                                 RECEIVE_QOS, budget_s=0.01, yield_to=self._pose_sub),
-            DrainingSubscription(self, PoseStamped, 'pose_command_6dof',
-                                 self._on_pose_command_6dof, RECEIVE_QOS, budget_s=0.01,
-                                 yield_to=self._pose_sub)]
+        # the kinematics node's notices of malformed commands, for 'rejected' verdicts, after
+        # the checks (yield_to): what does not fit is counted (rejection_notices_dropped) and
+        # gets no verdict here (such a command was never forwarded, let alone approved)
+        self._rejection_sub = DrainingSubscription(
+            self, DiagnosticStatus, REJECTION_TOPIC, self._on_rejection_notice, RECEIVE_QOS,
+            budget_s=0.01, yield_to=self._pose_sub)
         # One timer for staleness, the publisher watch and the periodic /diagnostics.
         tick = min(self._diagnostics_period_s, self._command_timeout_s / 4.0, 0.25)
         self.create_timer(tick, self._on_timer)
@@ -421,11 +420,12 @@ class SafetyMonitor(Node):
         try:
             command = parse_pose_joint_state(msg, self._frame_id)
         except MalformedCommand as error:
-            self._reject('pose_to_check', msg.header.stamp, error)
+            self._reject('pose_to_check', stamp_text(msg.header.stamp), error.reason)
             return
         now = time.monotonic()
         self._last_check_time = now
         self._arrivals.append(now)
+        stamp_msg, stamp = command.stamp_msg(), stamp_text(command.stamp)
         report, reasons, approved = None, [], None
         try:
             report = self._check(command.pose)
@@ -445,8 +445,8 @@ class SafetyMonitor(Node):
                 if not (np.isfinite(fast.row).all()
                         and (rates is None or np.isfinite(rates).all())):
                     raise ArithmeticError('non-finite figures for a pose found safe')
-                approved = setpoint_message(command.stamp_msg(), self._frame_id, positions,
-                                            rates, efforts)
+                approved = setpoint_message(stamp_msg, self._frame_id, positions, rates,
+                                            efforts)
                 if self._state_writer is not None:
                     # before the approval is published: a restarted monitor knows it
                     self._write_state(command)
@@ -468,7 +468,7 @@ class SafetyMonitor(Node):
         for reason in reasons:
             self._counts[f'vetoed_{reason["criterion"]}'] += 1
         figures = check_figures(report) if report is not None else {}
-        values = {'stamp': stamp_text(command.stamp), 'topic': 'pose_to_check',
+        values = {'stamp': stamp, 'topic': 'pose_to_check',
                   'check_latency_ms': latency_ms, **figures,
                   'criteria': ','.join(r['criterion'] for r in reasons)}
         for k, reason in enumerate(reasons, start=1):
@@ -481,36 +481,30 @@ class SafetyMonitor(Node):
             self._publish_verdict(DiagnosticStatus.ERROR, f'veto: {reasons[0]["message"]}',
                                   values)
         if report is not None:
-            self._publish_clearances(command.stamp_msg(), report)
+            self._publish_clearances(stamp_msg, report)
             self._last_check = {'report': report, 'reasons': reasons, **figures,
-                                'stamp': stamp_text(command.stamp)}
-            self._maybe_publish_markers(command.stamp_msg(), report)
+                                'stamp': stamp}
+            self._maybe_publish_markers(stamp_msg, report)
         else:
-            self._last_check = {'report': None, 'reasons': reasons,
-                                'stamp': stamp_text(command.stamp)}
+            self._last_check = {'report': None, 'reasons': reasons, 'stamp': stamp}
         self._publish_diagnostics(only_on_change=True)
 
-    def _on_pose_command(self, msg: JointState) -> None:
-        self._counts['seen_pose_command'] += 1
+    def _on_rejection_notice(self, msg: DiagnosticStatus) -> None:
         try:
-            parse_pose_joint_state(msg, self._frame_id)
+            notice = parse_rejection_notice(msg)
         except MalformedCommand as error:
-            self._reject('pose_command', msg.header.stamp, error)
+            self._reject(REJECTION_TOPIC, notice_stamp(msg), error.reason)
+            return
+        self._reject(notice.topic, notice.stamp, notice.reason)
 
-    def _on_pose_command_6dof(self, msg: PoseStamped) -> None:
-        self._counts['seen_pose_command_6dof'] += 1
-        try:
-            parse_pose_stamped(msg, self._frame_id)   # the stroke does not matter here
-        except MalformedCommand as error:
-            self._reject('pose_command_6dof', msg.header.stamp, error)
-
-    def _reject(self, topic: str, stamp, error: MalformedCommand) -> None:
+    def _reject(self, topic: str, stamp: str, reason: str) -> None:
+        """Verdict 'rejected: reason' of a malformed message of `topic` stamped `stamp`
+        ('sec.nanosec', empty if unknown)."""
         self._counts['rejected'] += 1
         self._counts[f'rejected_{topic}'] += 1
-        self._publish_verdict(DiagnosticStatus.ERROR, f'rejected: {error.reason}',
-                              {'stamp': stamp_text(stamp), 'topic': topic,
-                               'reason': error.reason})
-        self.get_logger().warning(f'rejected {topic} ({stamp_text(stamp)}): {error.reason}',
+        self._publish_verdict(DiagnosticStatus.ERROR, f'rejected: {reason}',
+                              {'stamp': stamp, 'topic': topic, 'reason': reason})
+        self.get_logger().warning(f'rejected {topic} ({stamp}): {reason}',
                                   throttle_duration_sec=1.0)
         self._publish_diagnostics(only_on_change=True)
 
@@ -524,6 +518,11 @@ class SafetyMonitor(Node):
             hardware_id=self._manipulator.name, values=key_values(values)))
 
     def _publish_clearances(self, stamp, report: CommandVerdict) -> None:
+        if self._clearances_pub.get_subscription_count() == 0:
+            # nobody listens: rclpy would still build and serialise 84 names and clearances
+            # (~25 us of the callback); published again as soon as a subscriber is matched
+            self._counts['clearances_not_subscribed'] += 1
+            return
         msg = JointState()
         msg.header.stamp = stamp
         msg.header.frame_id = self._frame_id
@@ -628,9 +627,7 @@ class SafetyMonitor(Node):
              'received': self._pose_sub.received,
              'unchecked_overload': self._pose_sub.overload + self._pose_sub.lost,
              'lost_in_dds': self._pose_sub.lost,
-             'unvalidated_overload': sum(s.overload + s.lost for s in self._command_subs),
-             'seen_pose_command': self._counts['seen_pose_command'],
-             'seen_pose_command_6dof': self._counts['seen_pose_command_6dof']}))
+             'clearances_not_subscribed': self._counts['clearances_not_subscribed']}))
         checks = self._counts['approved'] + self._counts['vetoed']
         out.append(status(
             'check latency', ok, 'check latency per command',
@@ -639,7 +636,11 @@ class SafetyMonitor(Node):
              'last_ms': self._latency_last_ms, 'checks': checks}))
         counts = {k: self._counts[k] for k in (
             'approved', 'vetoed', 'rejected', 'rejected_pose_command',
-            'rejected_pose_command_6dof', 'rejected_pose_to_check')}
+            'rejected_pose_command_6dof', 'rejected_pose_to_check',
+            f'rejected_{REJECTION_TOPIC}')}
+        counts['rejection_notices'] = self._rejection_sub.received
+        counts['rejection_notices_dropped'] = (self._rejection_sub.overload
+                                               + self._rejection_sub.lost)
         counts.update({k: v for k, v in sorted(self._counts.items())
                        if k.startswith('vetoed_')})
         out.append(status('verdicts', ok,

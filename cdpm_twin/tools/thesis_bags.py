@@ -64,13 +64,14 @@ def record_through_suite(command_bag: str, out_bag: str, log_dir: str) -> None:
     rclpy.init(context=context)
     node = rclpy.create_node('thesis_bags_replay', context=context)
     try:
-        # kinematics and monitor on pose_command, monitor and recorder on pose_to_check, and
-        # the recorder on the monitor's outputs, before the first command; the recorder
-        # subscribes to pose_command once the replay's publisher exists (3 subscribers)
-        wait_for_graph(node, {'pose_command': 2, 'pose_to_check': 2, 'approved_setpoints': 1,
-                              'verdict': 1, 'clearances': 1})
+        # the kinematics node on pose_command, monitor and recorder on pose_to_check, the
+        # monitor on rejected_commands and the recorder on the monitor's outputs, before the
+        # first command; the recorder subscribes to pose_command once the replay's publisher
+        # exists (2 subscribers)
+        wait_for_graph(node, {'pose_command': 1, 'pose_to_check': 2, 'rejected_commands': 1,
+                              'approved_setpoints': 1, 'verdict': 1, 'clearances': 1})
         time.sleep(0.5)
-        replay_bag(node, command_bag, ['pose_command'], wait_for_subscribers=3,
+        replay_bag(node, command_bag, ['pose_command'], wait_for_subscribers=2,
                    wait_timeout_s=20.0)
         time.sleep(1.0)   # the last outputs reach the recorder
     finally:
