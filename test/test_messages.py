@@ -175,6 +175,10 @@ def test_rejection_notice_round_trips():
             topic, (12, 345), "position of 'y' is nan", 'thesis'))
         assert (notice.topic, notice.stamp, notice.reason) == (
             topic, '12.000000345', "position of 'y' is nan")
+    # any stamp a malformed command can carry: int32 sec, uint32 nanosec (even >= 1e9)
+    for stamp in [(-2**31, 0), (2**31 - 1, 2**32 - 1), (0, 10**9)]:
+        notice = parse_rejection_notice(rejection_notice('pose_command', stamp, 'r', 'x'))
+        assert notice.stamp == stamp_text(stamp)
 
 
 def _notice(**values):

@@ -309,7 +309,8 @@ REJECTION_NAME = 'cdpm_twin/kinematics_node: rejected command'
 # the command topics whose malformed commands the kinematics node reports
 REJECTION_SOURCES = ('pose_command', 'pose_command_6dof')
 REASON_MAX_CHARS = 400
-_STAMP_TEXT = re.compile(r'-?[0-9]{1,10}\.[0-9]{9}')
+# stamp_text of any int32 sec and uint32 nanosec (a malformed command's nanosec may be >= 1e9)
+_STAMP_TEXT = re.compile(r'-?[0-9]{1,10}\.[0-9]{9,10}')
 
 
 @dataclasses.dataclass(frozen=True)
