@@ -20,7 +20,10 @@ across runs. Rows:
    by a separate subscriber process; p50 / p99 / max latency and lost messages, for the twin
    (kinematics_node -> safety_monitor) and a bare relay chain with the same hops
    (cdpm_twin.tools.bench_relay); plus one hop with SingleThreadedExecutor vs
-   EventsExecutor. Goals p99 <= 2 ms, 0 lost, twin p99 <= 1.25x bare.
+   EventsExecutor. Goals p99 <= 2 ms, 0 lost, twin p99 <= 1.25x bare. Nobody subscribes
+   to the twin's lazy outputs (candidate_setpoints, clearances) there, as in the bare chain;
+   the full run adds the twin at 100 Hz and the twin with the recorder subscribed to every
+   topic (`twin_recorded_*`: the lazy outputs built, a fourth process on the cores).
 5. recorder, every twin topic at 1 kHz: messages/s written and lost. Goal 0 lost.
 6. workspace sweep with every criterion: poses/s (workspace.sweep_workspace, numpy) and the
    fast batch check on the same poses.
@@ -609,7 +612,8 @@ def _domain() -> int:
 class LatencyScenario:
     """One scenario of row 4, in phases (so that two can run at once). kind: 'one_hop'
     (source -> sink), 'bare' (source -> relay -> relay -> sink) or 'twin'
-    (source -> kinematics_node -> safety_monitor -> sink). Latency = receive wall clock in
+    (source -> kinematics_node -> safety_monitor -> sink; 'twin_recorded': the same with the
+    recorder node subscribed to every twin topic). Latency = receive wall clock in
     the sink - the command's header.stamp (the source's wall clock at publish)."""
 
     RELAY = ['-m', 'cdpm_twin.tools.bench_relay']
@@ -641,11 +645,16 @@ class LatencyScenario:
                 procs.start(f'relay_{k}', relay + ['relay', '--sub', sub, '--pub', pub,
                                                    '--name', f'relay_{k}', '--executor',
                                                    self.executor])
-        elif self.kind == 'twin':
+        elif self.kind in ('twin', 'twin_recorded'):
             for node in ('kinematics_node', 'safety_monitor'):
                 params = package_share_path('params', f'{node}.yaml')
                 extra = ['--ros-args', '--params-file', params] if os.path.exists(params) else []
                 procs.start(node, ['-m', f'cdpm_twin.nodes.{node}'] + extra)
+            if self.kind == 'twin_recorded':
+                # every twin topic subscribed: the lazy outputs (candidates, clearances) are
+                # built too, and a recorder process takes its share of the cores
+                procs.start('recorder', ['-m', 'cdpm_twin.nodes.recorder', '--ros-args', '-p',
+                                         f'output_dir:={os.path.join(self.workdir, "bag")}'])
         self.source = procs.start('source', relay + ['source', '--topic', source_topic,
                                                      '--rate', str(self.rate_hz), '--duration',
                                                      str(self.seconds), '--out',
@@ -660,6 +669,8 @@ class LatencyScenario:
                           f'{timeout:.0f} s (exited: {dead or "none"}; {tails})')
             return False
         self.connect_s = time.monotonic() - self._started
+        if self.kind == 'twin_recorded':
+            time.sleep(2.0)   # the recorder subscribes to each topic it discovers (0.2 s period)
         return True
 
     def _cpu_seconds(self) -> dict:
@@ -745,7 +756,7 @@ def latency_runs(scenarios: list) -> list:
             for scenario in scenarios:
                 scenario.wait_sent()
             # let queued messages arrive (the twin can be hundreds of ms behind)
-            time.sleep(1.0 if any(sc.kind == 'twin' for sc in scenarios) else 0.5)
+            time.sleep(1.0 if any(sc.kind.startswith('twin') for sc in scenarios) else 0.5)
     except BaseException:
         for scenario in scenarios:
             scenario.procs.stop_all()
@@ -806,6 +817,17 @@ def row4(ctx) -> dict:
         for key in ('p50_ms', 'p99_ms', 'lost'):
             if key in slow:
                 figures[f'twin_at_100hz_{key}'] = slow[key]
+        # and with a recorder subscribed to every topic (the lazy outputs are built then)
+        recorded = latency_run('twin_recorded', s.chain_seconds, 'events')
+        details['twin_chain_recorded'] = recorded
+        for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
+            if key in recorded:
+                figures[f'twin_recorded_{key}'] = recorded[key]
+        if 'cpu_us_per_message' in recorded:
+            figures['twin_recorded_cpu_us_per_command'] = sum(
+                v for k, v in recorded['cpu_us_per_message'].items() if k != 'recorder')
+            figures['twin_recorded_recorder_cpu_us_per_command'] = \
+                recorded['cpu_us_per_message'].get('recorder')
     if 'cpu_us_per_message' in bare:
         baseline['bare_chain_cpu_us_per_command'] = sum(bare['cpu_us_per_message'].values())
     if 'cpu_us_per_message' in twin:
