@@ -24,6 +24,7 @@ across runs. Rows:
    to the twin's lazy outputs (candidate_setpoints, clearances) there, as in the bare chain;
    the full run adds the twin at 100 Hz and the twin with the recorder subscribed to every
    topic (`twin_recorded_*`: the lazy outputs built, a fourth process on the cores).
+   Bare and twin chains: 3 alternating runs of 60 s each (medians of p50, p99, CPU).
 5. recorder, every twin topic at 1 kHz: messages/s written and lost. Goal 0 lost.
 6. workspace sweep with every criterion: poses/s (workspace.sweep_workspace, numpy) and the
    fast batch check on the same poses.
@@ -136,6 +137,7 @@ class Settings:
         self.hop_runs = 1 if quick else 4                  # per executor, alternating
         self.twin_slow_seconds = 10.0
         self.chain_seconds = 5.0 if quick else 60.0
+        self.chain_runs = 1 if quick else 3                  # bare / twin, alternating
         self.recorder_seconds = 2.0 if quick else 60.0
         self.workspace_resolution_m = 1.0 if quick else 0.5
 
@@ -764,6 +766,25 @@ def latency_runs(scenarios: list) -> list:
     return [scenario.finish() for scenario in scenarios]
 
 
+def _chain_summary(runs: list) -> dict:
+    """Runs of one scenario: median p50 / p99 and CPU per message, max of max, sum of lost;
+    the runs themselves under 'runs'."""
+    ok = [r for r in runs if 'p99_ms' in r]
+    if not ok:
+        return {'not_available': runs[0].get('not_available', 'no figures') if runs
+                else 'no runs', 'runs': runs}
+    out = {'runs': runs, 'p50_ms': _median([r['p50_ms'] for r in ok]),
+           'p99_ms': _median([r['p99_ms'] for r in ok]),
+           'max_ms': max(r['max_ms'] for r in ok), 'lost': sum(r['lost'] for r in ok),
+           'sent': sum(r['sent'] for r in ok), 'seconds_per_run': ok[0]['seconds'],
+           'p99_ms_per_run': [r['p99_ms'] for r in ok]}
+    cpu = [r['cpu_us_per_message'] for r in ok if 'cpu_us_per_message' in r]
+    if cpu:
+        out['cpu_us_per_message'] = {name: _median([c[name] for c in cpu if name in c])
+                                     for name in cpu[0]}
+    return out
+
+
 def latency_run(kind: str, seconds: float, executor: str = 'events',
                 rate_hz: float = 1000.0) -> dict:
     return latency_runs([LatencyScenario(kind, seconds, executor, rate_hz)])[0]
@@ -798,15 +819,22 @@ def row4(ctx) -> dict:
         else:
             summary['not_available'] = mine[0].get('not_available', 'no figures')
         details[f'one_hop_{executor}'] = summary
-    bare = latency_run('bare', s.chain_seconds, 'events')
+    nodes = [os.path.join(PACKAGE_ROOT, 'cdpm_twin', 'nodes', f'{n}.py')
+             for n in ('kinematics_node', 'safety_monitor')]
+    have_twin = all(os.path.exists(n) for n in nodes)
+    # bare and twin alternate, so that a burst of load on the machine hits both; medians
+    bare_runs, twin_runs = [], []
+    for _ in range(s.chain_runs):
+        bare_runs.append(latency_run('bare', s.chain_seconds, 'events'))
+        if have_twin:
+            twin_runs.append(latency_run('twin', s.chain_seconds, 'events'))
+    bare = _chain_summary(bare_runs)
     details['bare_chain'] = bare
     for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
         if key in bare:
             baseline[f'bare_chain_{key}'] = bare[key]
-    nodes = [os.path.join(PACKAGE_ROOT, 'cdpm_twin', 'nodes', f'{n}.py')
-             for n in ('kinematics_node', 'safety_monitor')]
-    if all(os.path.exists(n) for n in nodes):
-        twin = latency_run('twin', s.chain_seconds, 'events')
+    if have_twin:
+        twin = _chain_summary(twin_runs)
     else:
         twin = {'not_available': 'twin nodes (kinematics_node, safety_monitor) not written yet'}
     details['twin_chain'] = twin
