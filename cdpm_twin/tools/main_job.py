@@ -158,16 +158,18 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
     try:
         # kinematics subscribes pose_command, the monitor pose_to_check, and our listener
         # the monitor's outputs: all matched before the first command
-        wait_for_graph(publisher_node, {'pose_command': 1, 'pose_to_check': 1})
+        wait_for_graph(publisher_node, {'pose_command': 1, 'pose_to_check': 1,
+                                        'rejected_commands': 1})
         deadline = time.monotonic() + 30
         while listener.node.count_publishers('verdict') < 1 and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5)   # let the latched start-up verdict (if any) arrive before counting
         listener.reset()
         steps = command_steps(bag_path)
-        # kinematics node, monitor (it validates commands too) and recorder
+        # kinematics node and recorder (the monitor hears of malformed commands from the
+        # kinematics node's rejected_commands)
         replay_bag(publisher_node, bag_path, ['pose_command'], rate_factor=rate_factor,
-                   wait_for_subscribers=3, wait_timeout_s=20.0)
+                   wait_for_subscribers=2, wait_timeout_s=20.0)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
             with listener.lock:
