@@ -61,7 +61,8 @@ from .fast_check import (_BOUND_SLACK, _CONSTRAINT_TOLERANCE, _JACOBI_TOLERANCE2
                          O_Q, O_RANK, O_SIGMA, O_STROKE_OK, O_TAU, O_ZETA)
 
 from ._batch_generated import LANES as _GENERATED_LANES
-from ._batch_generated import jacobi_sweep, jacobi_unconverged, qr_triangle
+from ._batch_generated import (fma, jacobi_sweep, jacobi_sweep_first, jacobi_unconverged,
+                               qr_triangle)
 from .numba_cache import drop_stale_cache
 
 # the kernels freeze fast_check's constants and inline _batch_generated's functions: an edit
@@ -272,21 +273,22 @@ def segment_distance(ax, ay, az, ux, uy, uz, iuu, cx, cy, cz, vx, vy, vz, ivv):
     no cancellation for nearly parallel segments (agreement with the five-candidate kernel
     ~4e-15 also for parallel, touching and point segments; test_batch_check.py)."""
     wx, wy, wz = cx - ax, cy - ay, cz - az
-    uv = ux * vx + uy * vy + uz * vz
-    wv = wx * vx + wy * vy + wz * vz
-    wu = wx * ux + wy * uy + wz * uz
-    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-    mx, my, mz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
-    nn = nx * nx + ny * ny + nz * nz
+    uv = fma(uz, vz, fma(uy, vy, ux * vx))
+    wv = fma(wz, vz, fma(wy, vy, wx * vx))
+    wu = fma(wz, uz, fma(wy, uy, wx * ux))
+    nx, ny, nz = fma(uy, vz, -(uz * vy)), fma(uz, vx, -(ux * vz)), fma(ux, vy, -(uy * vx))
+    mx, my, mz = fma(wy, vz, -(wz * vy)), fma(wz, vx, -(wx * vz)), fma(wx, vy, -(wy * vx))
+    nn = fma(nz, nz, fma(ny, ny, nx * nx))
     pos = nn > 0.0
-    s = (mx * nx + my * ny + mz * nz) / (nn if pos else 1.0)
+    s = fma(mz, nz, fma(my, ny, mx * nx)) / (nn if pos else 1.0)
     s = min(max(s if pos else 0.0, 0.0), 1.0)
-    t = (s * uv - wv) * ivv
+    t = fma(s, uv, -wv) * ivv
     tc = min(max(t, 0.0), 1.0)
-    s2 = min(max((wu + tc * uv) * iuu, 0.0), 1.0)
+    s2 = min(max(fma(tc, uv, wu) * iuu, 0.0), 1.0)
     s = s2 if (t != tc or ivv == 0.0) else s
-    dx, dy, dz = wx + tc * vx - s * ux, wy + tc * vy - s * uy, wz + tc * vz - s * uz
-    return math.sqrt(dx * dx + dy * dy + dz * dz)
+    dx, dy, dz = fma(-s, ux, fma(tc, vx, wx)), fma(-s, uy, fma(tc, vy, wy)), \
+        fma(-s, uz, fma(tc, vz, wz))
+    return math.sqrt(fma(dz, dz, fma(dy, dy, dx * dx)))
 
 
 @numba.njit(**_INLINE)
@@ -396,9 +398,14 @@ def _jacobi(C, d, S, order, sweeps, redo, RT):
     # MIN_SWEEPS sweeps; then, while some pose of the block would still rotate, one more,
     # up to `sweeps` in all. A sweep in which no pose rotates is the identity, so skipping it
     # for the whole block changes no bit: a pose's figures do not depend on its block.
+    for l in range(_L):
+        S[5, l] = 1.0           # live lanes
     done = min(MIN_SWEEPS, sweeps)
     for sweep in range(done):
-        jacobi_sweep(C)
+        if sweep == 0:
+            jacobi_sweep_first(C, S[5])
+        else:
+            jacobi_sweep(C, S[5])
     jacobi_unconverged(C, S[5])
     while done < sweeps:
         pending = 0.0
@@ -406,7 +413,7 @@ def _jacobi(C, d, S, order, sweeps, redo, RT):
             pending += S[5, l]
         if pending == 0.0:
             break
-        jacobi_sweep(C)
+        jacobi_sweep(C, S[5])
         jacobi_unconverged(C, S[5])
         done += 1
     for l in range(_L):
@@ -419,7 +426,7 @@ def _jacobi(C, d, S, order, sweeps, redo, RT):
             S[1, l] = 0.0
         for i in range(7):
             for l in range(_L):
-                S[1, l] += C[j, i, l] * C[j, i, l]
+                S[1, l] = fma(C[j, i, l], C[j, i, l], S[1, l])
         for l in range(_L):
             sv = math.sqrt(S[1, l])
             S[3, l] = min(S[3, l], sv)
@@ -520,14 +527,14 @@ def _pinv(M, Q, rhs, S, out, accumulate):
             S[10 + i, l] = rhs[i, l]
         for j in range(i):
             for l in range(_L):
-                S[10 + i, l] -= M[j, i, l] * S[10 + j, l]
+                S[10 + i, l] = fma(-M[j, i, l], S[10 + j, l], S[10 + i, l])
         for l in range(_L):
             S[10 + i, l] = S[10 + i, l] / M[i, i, l]
     for k in range(8):
         for l in range(_L):
-            acc = 0.0
-            for j in range(6):
-                acc += Q[k, j, l] * S[10 + j, l]
+            acc = Q[k, 0, l] * S[10, l]
+            for j in range(1, 6):
+                acc = fma(Q[k, j, l], S[10 + j, l], acc)
             out[k, l] = out[k, l] + acc if accumulate else acc
 
 
@@ -584,7 +591,7 @@ def _tension(P, geo, rot, M, Q, offs, units, w, tau, lo, hi, invd, E, nrm, S, re
     for k in range(8):
         for j in range(k + 1, 8):
             for l in range(_L):
-                det = Q[k, 6, l] * Q[j, 7, l] - Q[k, 7, l] * Q[j, 6, l]   # n_k x n_j
+                det = fma(Q[k, 6, l], Q[j, 7, l], -(Q[k, 7, l] * Q[j, 6, l]))   # n_k x n_j
                 parallel = abs(det) <= _PARALLEL_REDO * (nrm[k, l] * nrm[j, l])
                 redo[l] = 1.0 if parallel else redo[l]
                 inv = 1.0 / (det if not parallel else 1.0)
@@ -611,13 +618,13 @@ def _tension(P, geo, rot, M, Q, offs, units, w, tau, lo, hi, invd, E, nrm, S, re
                     continue
                 for l in range(_L):
                     # along p0 + t d, d = (-n_k1, n_k0): n_j . p = e0 (n_j . n_k) + t det
-                    e = S[7, l] * (Q[k, 6, l] * Q[j, 6, l] + Q[k, 7, l] * Q[j, 7, l])
+                    e = S[7, l] * fma(Q[k, 7, l], Q[j, 7, l], Q[k, 6, l] * Q[j, 6, l])
                     inv = invd[k, j, l]
                     ta = (lo[j, l] - e) * inv
                     tb = (hi[j, l] - e) * inv
                     tl = min(ta, tb)
                     th = max(ta, tb)
-                    absdet = abs(Q[k, 6, l] * Q[j, 7, l] - Q[k, 7, l] * Q[j, 6, l])
+                    absdet = abs(fma(Q[k, 6, l], Q[j, 7, l], -(Q[k, 7, l] * Q[j, 6, l])))
                     m1 = S[8, l]
                     S[9, l] = max(S[9, l], min(m1, tl))
                     S[12, l] = absdet if tl > m1 else S[12, l]

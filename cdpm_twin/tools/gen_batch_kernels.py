@@ -24,12 +24,31 @@ kernels of batch_check (see there). Last index of every array: the pose of the b
 import math
 
 import numba
+from numba.core import types
+from numba.extending import intrinsic
 
 from .fast_check import _JACOBI_TOLERANCE2
 
 LANES = 16
 _JIT = dict(cache=True, fastmath=False, error_model='numpy', boundscheck=False, nogil=True,
             inline='always')
+# Jacobi a posteriori bound: a lane whose extreme eigenvalues of C^T C are within this
+# (relative, Kato-Temple) of the extreme squared column norms stops rotating
+JACOBI_BOUND = 1e-14
+_EPS_GAP = 1e-13
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """a * b + c rounded once (llvm.fma: one vfmadd on FMA hardware). Explicit, so that the
+    serial and the prange kernels fuse the same operations (fastmath stays off)."""
+    if not all(isinstance(x, types.Float) for x in (a, b, c)):
+        return None
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+    return sig, codegen
 '''
 
 
@@ -37,10 +56,35 @@ def _names(j):
     return [f'c{j}_{i}' for i in range(N)]
 
 
-def _load(out, indent):
+def fdot(pairs):
+    """a0 b0 + a1 b1 + ... as two fma chains added (a shorter dependency chain than one),
+    terms with a literal 0.0 factor dropped."""
+    pairs = [(a, b) for a, b in pairs if a != '0.0' and b != '0.0']
+    if not pairs:
+        return '0.0'
+
+    def chain(part):
+        acc = f'{part[0][0]} * {part[0][1]}'
+        for a, b in part[1:]:
+            acc = f'fma({a}, {b}, {acc})'
+        return acc
+    if len(pairs) < 4:
+        return chain(pairs)
+    half = (len(pairs) + 1) // 2
+    return f'{chain(pairs[:half])} + {chain(pairs[half:])}'
+
+
+def _sym(j, zero):
+    """The entries of column j: their names, or '0.0' where known to be zero."""
+    return [('0.0' if zero is not None and zero[j][i] else n) for i, n in enumerate(_names(j))]
+
+
+def _load(out, indent, zero=None):
     for j in range(N):
-        out.append(indent + ', '.join(_names(j)) + ' = ' +
-                   ', '.join(f'C[{j}, {i}, l]' for i in range(N)))
+        pairs = [(n, f'C[{j}, {i}, l]') for i, n in enumerate(_sym(j, zero)) if n != '0.0']
+        if pairs:
+            out.append(indent + ', '.join(a for a, _ in pairs) + ' = ' +
+                       ', '.join(b for _, b in pairs))
 
 
 def _store(out, indent):
@@ -49,28 +93,31 @@ def _store(out, indent):
                    ', '.join(_names(j)))
 
 
-def _norms(out, indent):
+def _norms(out, indent, zero=None):
     for j in range(N):
-        out.append(indent + f'd{j} = ' + ' + '.join(f'{n} * {n}' for n in _names(j)))
+        c = _sym(j, zero)
+        out.append(indent + f'd{j} = ' + fdot(list(zip(c, c))))
 
 
-def _dot(p, q):
-    return ' + '.join(f'{a} * {b}' for a, b in zip(_names(p), _names(q)))
-
-
-def source() -> str:
-    out = [HEADER, '', '@numba.njit(**_JIT)', 'def jacobi_sweep(C):',
-           '    """One sweep (21 rotations, round-robin order) on every pose of the block."""',
+def _sweep(name, doc, zero):
+    """One sweep; `zero` (column j, row i) marks the entries known to be zero on entry (the
+    first sweep on the triangle T: they are skipped until a rotation fills them), None for
+    a full sweep. Lanes with live[l] == 0 do not rotate."""
+    out = ['', '', '@numba.njit(**_JIT)', f'def {name}(C, live):', f'    """{doc}"""',
            '    for l in range(LANES):']
     ind = ' ' * 8
-    _load(out, ind)
-    _norms(out, ind)
+    zero = None if zero is None else [row[:] for row in zero]
+    _load(out, ind, zero)
+    _norms(out, ind, zero)
+    out.append(ind + 'on = live[l] != 0.0')
     for p, q in _ORDER_7:
+        cp, cq = _sym(p, zero), _sym(q, zero)
         out += [ind + f'# pair ({p}, {q})',
-                ind + f'g = {_dot(p, q)}',
-                ind + f'rot = g * g > _JACOBI_TOLERANCE2 * (d{p} * d{q})',
+                ind + f'g = {fdot(list(zip(cp, cq)))}',
+                ind + 'gg = g * g',
+                ind + f'rot = (gg > _JACOBI_TOLERANCE2 * (d{p} * d{q})) & on',
                 ind + f'diff = d{q} - d{p}',
-                ind + 'h = math.sqrt(diff * diff + 4.0 * (g * g))',
+                ind + 'h = math.sqrt(fma(diff, diff, 4.0 * gg))',
                 ind + 'k = abs(diff) + h',
                 ind + 'hk = h * k if rot else 0.5',
                 ind + 'z = 1.0 / (2.0 * hk)',
@@ -78,22 +125,87 @@ def source() -> str:
                 ind + 't = (-t if diff < 0.0 else t) if rot else 0.0',
                 ind + 'c = k * math.sqrt(z) if rot else 1.0',
                 ind + 's = c * t',
-                ind + f'd{p} = d{p} - t * g',
-                ind + f'd{q} = d{q} + t * g']
-        for a, b in zip(_names(p), _names(q)):
-            out.append(ind + f'{a}, {b} = c * {a} - s * {b}, s * {a} + c * {b}')
+                ind + f'd{p} = fma(-t, g, d{p})',
+                ind + f'd{q} = fma(t, g, d{q})']
+        for i, (a, b) in enumerate(zip(_names(p), _names(q))):
+            za = zero is not None and zero[p][i]
+            zb = zero is not None and zero[q][i]
+            if za and zb:
+                continue
+            if za:
+                out.append(ind + f'{a}, {b} = -(s * {b}), c * {b}')
+            elif zb:
+                out.append(ind + f'{a}, {b} = c * {a}, s * {a}')
+            else:
+                out.append(ind + f'{a}, {b} = fma(c, {a}, -(s * {b})), fma(s, {a}, c * {b})')
+            if zero is not None:
+                zero[p][i] = zero[q][i] = False
+    if zero is not None:
+        for j in range(N):
+            for i in range(N):
+                if zero[j][i]:
+                    out.append(ind + f'{_names(j)[i]} = 0.0')
     _store(out, ind)
-    out += ['', '', '@numba.njit(**_JIT)', 'def jacobi_unconverged(C, flags):',
-            '    """flags[l] = 1.0 where some pair of columns still has |cos| > 1e-15 (a sweep',
-            '    would rotate), else 0.0."""',
-            '    for l in range(LANES):']
+    return out
+
+
+def _unconverged():
+    out = ['', '', '@numba.njit(**_JIT)', 'def jacobi_unconverged(C, flags):',
+           '    """Clears flags[l] where the lane has converged: every pair of columns has',
+           '    |cos| <= 1e-15 (a sweep would not rotate), or the extreme eigenvalues of',
+           '    G = C^T C are proven within JACOBI_BOUND (relative) of its extreme diagonal',
+           '    entries (Kato-Temple, the gaps from Gershgorin discs; batch_check._jacobi)."""',
+           '    for l in range(LANES):']
+    ind = ' ' * 8
     _load(out, ind)
     _norms(out, ind)
     out.append(ind + 'bad = False')
     for p, q in _ORDER_7:
-        out.append(ind + f'g = {_dot(p, q)}')
-        out.append(ind + f'bad = bad or g * g > _JACOBI_TOLERANCE2 * (d{p} * d{q})')
-    out.append(ind + 'flags[l] = 1.0 if bad else 0.0')
+        out.append(ind + f'g{p}{q} = {fdot(list(zip(_names(p), _names(q))))}')
+        out.append(ind + f'bad = bad | (g{p}{q} * g{p}{q} > _JACOBI_TOLERANCE2 * '
+                   f'(d{p} * d{q}))')
+
+    def g(a, b):
+        return f'g{min(a, b)}{max(a, b)}'
+    # squared off-diagonal norm and Gershgorin radius of every column of G
+    for j in range(N):
+        others = [k for k in range(N) if k != j]
+        out.append(ind + f'r{j} = ' + ' + '.join(f'{g(j, k)} * {g(j, k)}' for k in others))
+        out.append(ind + f'a{j} = ' + ' + '.join(f'abs({g(j, k)})' for k in others))
+    # the smallest and the largest diagonal entry (first index on ties)
+    out.append(ind + 'dlo, ilo, dhi, ihi = d0, 0.0, d0, 0.0')
+    for j in range(1, N):
+        out += [ind + f'ilo = {j}.0 if d{j} < dlo else ilo',
+                ind + f'dlo = d{j} if d{j} < dlo else dlo',
+                ind + f'ihi = {j}.0 if d{j} > dhi else ihi',
+                ind + f'dhi = d{j} if d{j} > dhi else dhi']
+    out.append(ind + 'rlo, rhi = r0, r0')
+    for j in range(1, N):
+        out += [ind + f'rlo = r{j} if ilo == {j}.0 else rlo',
+                ind + f'rhi = r{j} if ihi == {j}.0 else rhi']
+    # beta <= lambda_2(G), alpha >= lambda_6(G): Gershgorin discs of the other entries
+    out.append(ind + 'beta, alpha = math.inf, -math.inf')
+    for j in range(N):
+        out += [ind + f'beta = min(beta, d{j} - a{j}) if ilo != {j}.0 else beta',
+                ind + f'alpha = max(alpha, d{j} + a{j}) if ihi != {j}.0 else alpha']
+    out += [ind + 'slack = _EPS_GAP * dhi',
+            ind + 'glo = (beta - dlo) - slack',
+            ind + 'ghi = (dhi - alpha) - slack',
+            ind + 'lo_ok = (glo > 0.0) & (rlo <= JACOBI_BOUND * (glo * dlo))',
+            ind + 'hi_ok = (ghi > 0.0) & (rhi <= JACOBI_BOUND * (ghi * dhi))',
+            ind + 'done = (not bad) | (lo_ok & hi_ok)',
+            ind + 'flags[l] = 0.0 if done else flags[l]']
+    return out
+
+
+def source() -> str:
+    out = [HEADER]
+    triangle = [[i > j for i in range(N)] for j in range(N)]   # column j: zero below row j
+    out += _sweep('jacobi_sweep_first', 'The first sweep, on the triangle T (its zeros '
+                  'skipped until filled), live lanes (live[l] != 0) only.', triangle)
+    out += _sweep('jacobi_sweep', 'One sweep (21 rotations, round-robin order) on the live '
+                  'lanes (live[l] != 0) of the block.', None)
+    out += _unconverged()
     out += _qr_source()
     return '\n'.join(out) + '\n'
 
@@ -116,8 +228,7 @@ def _qr_source():
     qn = 0
     for k in range(6):
         out.append(ind + f'# reflector {k}')
-        out.append(ind + 'below = ' +
-                   ' + '.join(f'{m[i][k]} * {m[i][k]}' for i in range(k + 1, 8)))
+        out.append(ind + 'below = ' + fdot([(m[i][k], m[i][k]) for i in range(k + 1, 8)]))
         out += [ind + f'norm = math.sqrt({m[k][k]} * {m[k][k]} + below)',
                 ind + f'alpha = -norm if {m[k][k]} >= 0.0 else norm',
                 ind + f'v{k} = {m[k][k]} - alpha',
@@ -130,21 +241,24 @@ def _qr_source():
         for i in range(k + 1, 8):
             v[i] = m[i][k]
         for j in range(k + 1, 6):
-            out.append(ind + 'dot = (' + ' + '.join(f'{v[i]} * {m[i][j]}' for i in range(k, 8))
-                       + ') * beta')
+            out.append(ind + 'dot = (' + fdot([(v[i], m[i][j]) for i in range(k, 8)]) +
+                       ') * beta')
             for i in range(k, 8):
-                out.append(ind + f'{m[i][j]} = {m[i][j]} - dot * {v[i]}')
+                out.append(ind + f'{m[i][j]} = fma(-dot, {v[i]}, {m[i][j]})')
         # Q <- Q H_k; the v's below the diagonal still live in m[i][k] (zeroed after)
         for i in range(8):
-            terms = [f'{q[i][j]} * {v[j]}' for j in range(k, 8) if q[i][j] != '0.0']
-            terms = [t[len('1.0 * '):] if t.startswith('1.0 * ') else t for t in terms]
+            terms = [(q[i][j], v[j]) for j in range(k, 8) if q[i][j] != '0.0']
             if not terms:
                 continue
-            out.append(ind + 'dot = (' + ' + '.join(terms) + ') * beta')
+            ones = [b for a, b in terms if a == '1.0']
+            rest = fdot([t for t in terms if t[0] != '1.0'])
+            dot = ' + '.join(ones + ([rest] if rest != '0.0' else []))
+            out.append(ind + 'dot = (' + dot + ') * beta')
             for j in range(k, 8):
                 name = f'q{i}_{j}'
                 old = q[i][j]
-                out.append(ind + f'{name} = {old} - dot * {v[j]}')
+                out.append(ind + (f'{name} = {old} - dot * {v[j]}' if old in ('0.0', '1.0')
+                                  else f'{name} = fma(-dot, {v[j]}, {old})'))
                 q[i][j] = name
                 qn += 1
         out.append(ind + f'{m[k][k]} = alpha')
@@ -161,10 +275,10 @@ def _qr_source():
     out.append(ind + ', '.join(f'c{k}' for k in range(8)) + ' = ' +
                ', '.join(f'col6[{k}, l]' for k in range(8)))
     for j in range(8):
-        out.append(ind + f'e{j} = ' + ' + '.join(f'{q[k][j]} * c{k}' for k in range(8)))
+        out.append(ind + f'e{j} = ' + fdot([(q[k][j], f'c{k}') for k in range(8)]))
     for j in range(6):
         out.append(ind + f'C[6, {j}, l] = e{j}')
-    out.append(ind + 'C[6, 6, l] = math.sqrt(1.0 + e6 * e6 + e7 * e7)')
+    out.append(ind + 'C[6, 6, l] = math.sqrt(fma(e7, e7, fma(e6, e6, 1.0)))')
     return out
 
 
