@@ -201,3 +201,28 @@ def test_sincos_within_one_ulp_of_libm():
                         np.arange(-8, 9) * (np.pi / 4), [0.0, -0.0, 1e-300, 1e5, -1e5]])
     out = both(x)
     assert np.max(np.abs(out[:, :2] - out[:, 2:])) <= 2.3e-16
+
+
+def test_out_buffer(manipulator, poses):
+    """check_rows(out=...) fills and returns the caller's buffer (both kernels); a buffer
+    of the wrong shape, dtype, layout, read-only or overlapping the poses: ValueError."""
+    checker = FastChecker(manipulator)
+    sample = np.ascontiguousarray(poses[:100])
+    w = checker.width
+    for kernel in ('simd', 'per_pose'):
+        want = checker.check_rows(sample, kernel=kernel)
+        out = np.full((len(sample), w), np.nan)
+        assert checker.check_rows(sample, kernel=kernel, out=out) is out
+        assert np.array_equal(out, want, equal_nan=True)
+    read_only = np.empty((100, w))
+    read_only.flags.writeable = False
+    shared = np.empty(100 * w + 700)
+    inside = shared[:700].reshape(100, 7)
+    inside[:] = sample
+    for bad in (np.empty((99, w)), np.empty((100, w), dtype=np.float32),
+                np.empty((100, w + 1)), np.empty((w, 100)).T, np.empty((100, w)).tolist(),
+                read_only):
+        with pytest.raises(ValueError, match='out'):
+            checker.check_rows(sample, out=bad)
+    with pytest.raises(ValueError, match='overlaps'):
+        checker.check_rows(inside, out=shared[600:600 + 100 * w].reshape(100, w))

@@ -1187,21 +1187,39 @@ class FastChecker:
     # batches of at least this many poses go through the across-poses SIMD kernel
     SIMD_MIN_POSES = 32
 
-    def check_rows(self, poses, kernel: str = 'auto') -> np.ndarray:
+    def check_rows(self, poses, kernel: str = 'auto', out: np.ndarray | None = None
+                   ) -> np.ndarray:
         """Packed rows (P, width) of poses (P, 7), reference fallback applied.
 
         kernel: 'simd' (`batch_check`: blocks of poses, vectorised across poses; the rare
         pose it cannot prove equal to the per-pose result is recomputed per pose),
         'per_pose' (the per-pose kernel in a loop), or 'auto' (simd from SIMD_MIN_POSES
         poses on). The figures agree to ~1e-15, not bit for bit. `last_redo_count`: poses
-        the SIMD kernel handed to the per-pose kernel in the last call."""
+        the SIMD kernel handed to the per-pose kernel in the last call.
+
+        out: optional (P, width) float64 C-contiguous writeable array, not overlapping
+        poses, that receives the rows (and is returned); a reused buffer spares a batch
+        the page faults of a fresh array (~10 % of the SIMD kernel's time at 200,000
+        poses). Anything else: ValueError."""
         poses = np.ascontiguousarray(poses, dtype=np.float64)
         if poses.ndim != 2 or poses.shape[1] != 7:
             raise ValueError(f'poses: expected shape (P, 7), got {poses.shape}')
         if kernel not in ('auto', 'simd', 'per_pose'):
             raise ValueError(f"kernel: 'auto', 'simd' or 'per_pose', got {kernel!r}")
         count = poses.shape[0]
-        rows = np.empty((count, self.width))
+        if out is None:
+            rows = np.empty((count, self.width))
+        else:
+            if not isinstance(out, np.ndarray) or out.dtype != np.float64 or \
+                    out.shape != (count, self.width) or not out.flags.c_contiguous or \
+                    not out.flags.writeable:
+                raise ValueError(f'out: expected a writeable C-contiguous float64 array of '
+                                 f'shape {(count, self.width)}, got '
+                                 f'{getattr(out, "shape", None)} '
+                                 f'{getattr(out, "dtype", type(out).__name__)}')
+            if np.may_share_memory(out, poses):
+                raise ValueError('out: overlaps poses')
+            rows = out
         args = (poses, self._geo, self._segs, self._pairs, self._rsum, rows)
         self.last_redo_count = 0
         if kernel == 'simd' or (kernel == 'auto' and count >= self.SIMD_MIN_POSES):

@@ -334,9 +334,12 @@ def row2(ctx) -> dict:
             checker.check(pose)
 
     redone = {}
+    # one preallocated, pre-touched rows buffer for the SIMD batch and the per-pose loop
+    # alike (check_rows(out=...)): neither pays the page faults of a fresh 200,000-row array
+    out = np.zeros((len(poses), checker.width))
 
     def simd(batch):
-        checker.check_rows(batch, kernel='simd')
+        checker.check_rows(batch, kernel='simd', out=out)
         redone['count'] = checker.last_redo_count
 
     with numba_threads(1):
@@ -345,8 +348,9 @@ def row2(ctx) -> dict:
         checker.safe_batch(poses[:10])
         rates = _interleaved({
             'simd_batch': rate(simd, poses, 'simd_batch'),
-            'per_pose_loop_compiled': rate(lambda b: checker.check_rows(b, kernel='per_pose'),
-                                           poses, 'per_pose_loop_compiled'),
+            'per_pose_loop_compiled': rate(
+                lambda b: checker.check_rows(b, kernel='per_pose', out=out), poses,
+                'per_pose_loop_compiled'),
             'verdict_only_batch': rate(checker.safe_batch, poses, 'verdict_only_batch'),
             'verdict_only_batch_safe_poses': rate(checker.safe_batch, safe_poses,
                                                   'verdict_only_batch_safe_poses'),
@@ -384,6 +388,9 @@ def row2(ctx) -> dict:
         'details': {'poses': s.batch_poses, 'loop_poses': s.loop_poses,
                     'numpy_batch_poses': s.numpy_batch_poses, 'repetitions': s.repeat,
                     'kernel': 'batch_check (SIMD across poses, blocks of 16)',
+                    'output_buffer': 'simd_batch and per_pose_loop_compiled both write into '
+                                     'one preallocated, pre-touched rows array '
+                                     '(check_rows(out=...)); the other rows allocate',
                     'poses_redone_per_pose_by_simd_kernel': redone.get('count'),
                     'jacobi_sweeps': checker.sweeps,
                     'stage_costs': stages,
