@@ -1,8 +1,12 @@
 """Writes cdpm_twin/model/_batch_generated.py, straight-line kernels of batch_check:
 
 - one sweep of the one-sided Jacobi, unrolled over the 21 column pairs of the 7 x 7 triangle
-  T, with the 49 entries of T in local variables;
-- the Householder QR of A^T (8 x 6) with Q formed, and the triangle T, unrolled.
+  T, with the 49 entries of T in local variables (and a first sweep that skips T's zeros
+  until rotations fill them), rotating only the lanes still live;
+- the convergence test of the Jacobi (|cos| <= 1e-15, or the Kato-Temple bound on the
+  extreme eigenvalues, batch_check._jacobi);
+- the Householder QR of A^T (8 x 6), Q kept as its reflectors (Q's columns 6, 7 and Q^T c
+  formed from them), and the triangle T, unrolled; Q1 y from the reflectors (for A^+).
 
 The loop over the poses of a block is the only loop, so LLVM vectorises the whole kernel
 across poses (generic loops keep the matrices in memory, with runtime trip counts and alias
@@ -207,25 +211,44 @@ def source() -> str:
                   'lanes (live[l] != 0) of the block.', None)
     out += _unconverged()
     out += _qr_source()
+    out += _apply_q1_source()
     return '\n'.join(out) + '\n'
 
 
+def _reflect(out, ind, x, k, v, beta):
+    """x <- H_k x = x - beta v (v . x) on rows k..7 (x: names, or literals '0.0' / '1.0')."""
+    terms = [(x[i], v[i]) for i in range(k, 8) if x[i] != '0.0']
+    if not terms:
+        return
+    ones = [b for a, b in terms if a == '1.0']
+    rest = fdot([t for t in terms if t[0] != '1.0'])
+    dot = ' + '.join(ones + ([rest] if rest != '0.0' else []))
+    out.append(ind + f'dot = ({dot}) * {beta}')
+    for i in range(k, 8):
+        old = x[i]
+        name = f'x{i}'
+        out.append(ind + (f'{name} = {old} - dot * {v[i]}' if old in ('0.0', '1.0')
+                          else f'{name} = fma(-dot, {v[i]}, {old})'))
+        x[i] = name
+
+
 def _qr_source():
-    """qr_triangle(M, Q, col6, C, redo): fast_check._householder_qr_8x6 and _factorise."""
-    out = ['', '', '@numba.njit(**_JIT)', 'def qr_triangle(M, Q, col6, C, redo):',
-           '    """Householder QR A^T = Q [R; 0] (M (8, 6) in: A^T, out: R in its upper',
-           '    triangle; Q (8, 8) out), and the columns C[j, i] = T[i, j] of',
+    """qr_triangle(M, Q, V, col6, C, redo): fast_check._householder_qr_8x6 and _factorise,
+    without forming Q: its columns 6, 7 (the null space) and Q^T c from the reflectors."""
+    out = ['', '', '@numba.njit(**_JIT)', 'def qr_triangle(M, Q, V, col6, C, redo):',
+           '    """Householder QR A^T = Q [R; 0], Q = H_0 ... H_5 (M (8, 6) in: A^T, out: R in',
+           '    its upper triangle; Q[:, 6:8] out: Q e_6, Q e_7; V[k, k:8] the vector of H_k =',
+           '    I - beta_k v_k v_k^T, V[6, k] = beta_k), and the columns C[j, i] = T[i, j] of',
            '    T = [[R, Q1^T c], [0, sqrt(|Q2^T c|^2 + 1)]], c = col6 (8) the column 6 of J.',
            '    A zero Householder vector (rank deficiency to rounding) sets redo."""',
            '    for l in range(LANES):']
     ind = ' ' * 8
     m = [[f'm{i}_{j}' for j in range(6)] for i in range(8)]
-    q = [[('1.0' if i == j else '0.0') for j in range(8)] for i in range(8)]
     for i in range(8):
         out.append(ind + ', '.join(m[i]) + ' = ' +
                    ', '.join(f'M[{i}, {j}, l]' for j in range(6)))
     out.append(ind + 'bad = False')
-    qn = 0
+    vs = []
     for k in range(6):
         out.append(ind + f'# reflector {k}')
         out.append(ind + 'below = ' + fdot([(m[i][k], m[i][k]) for i in range(k + 1, 8)]))
@@ -235,50 +258,71 @@ def _qr_source():
                 ind + f'vv = v{k} * v{k} + below',
                 ind + 'ok = vv > 0.0',
                 ind + 'bad = bad or not ok',
-                ind + 'beta = 2.0 / (vv if ok else 1.0) if ok else 0.0']
+                ind + f'beta{k} = 2.0 / (vv if ok else 1.0) if ok else 0.0']
         v = [None] * 8
         v[k] = f'v{k}'
         for i in range(k + 1, 8):
-            v[i] = m[i][k]
+            v[i] = m[i][k]        # below the diagonal: not touched by later reflectors
+        vs.append(v)
         for j in range(k + 1, 6):
             out.append(ind + 'dot = (' + fdot([(v[i], m[i][j]) for i in range(k, 8)]) +
-                       ') * beta')
+                       f') * beta{k}')
             for i in range(k, 8):
                 out.append(ind + f'{m[i][j]} = fma(-dot, {v[i]}, {m[i][j]})')
-        # Q <- Q H_k; the v's below the diagonal still live in m[i][k] (zeroed after)
-        for i in range(8):
-            terms = [(q[i][j], v[j]) for j in range(k, 8) if q[i][j] != '0.0']
-            if not terms:
-                continue
-            ones = [b for a, b in terms if a == '1.0']
-            rest = fdot([t for t in terms if t[0] != '1.0'])
-            dot = ' + '.join(ones + ([rest] if rest != '0.0' else []))
-            out.append(ind + 'dot = (' + dot + ') * beta')
-            for j in range(k, 8):
-                name = f'q{i}_{j}'
-                old = q[i][j]
-                out.append(ind + (f'{name} = {old} - dot * {v[j]}' if old in ('0.0', '1.0')
-                                  else f'{name} = fma(-dot, {v[j]}, {old})'))
-                q[i][j] = name
-                qn += 1
         out.append(ind + f'{m[k][k]} = alpha')
     out.append(ind + 'redo[l] = 1.0 if bad else redo[l]')
-    for i in range(8):
-        out.append(ind + ', '.join(f'Q[{i}, {j}, l]' for j in range(8)) + ' = ' +
-                   ', '.join(q[i][j] for j in range(8)))
+    for k in range(6):
+        out.append(ind + ', '.join(f'V[{k}, {i}, l]' for i in range(k, 8)) + ' = ' +
+                   ', '.join(vs[k][i] for i in range(k, 8)))
+    out.append(ind + ', '.join(f'V[6, {k}, l]' for k in range(6)) + ' = ' +
+               ', '.join(f'beta{k}' for k in range(6)))
     for i in range(6):
         out.append(ind + ', '.join(f'M[{i}, {j}, l]' for j in range(i, 6)) + ' = ' +
                    ', '.join(m[i][j] for j in range(i, 6)))
     for j in range(6):
         for i in range(7):
             out.append(ind + f'C[{j}, {i}, l] = ' + (m[i][j] if i <= j else '0.0'))
+    # null space: Q e_6, Q e_7 = H_0 (... (H_5 e))
+    for col in (6, 7):
+        x = ['1.0' if i == col else '0.0' for i in range(8)]
+        for k in range(5, -1, -1):
+            _reflect(out, ind, x, k, vs[k], f'beta{k}')
+        out.append(ind + ', '.join(f'Q[{i}, {col}, l]' for i in range(8)) + ' = ' +
+                   ', '.join(x))
+    # Q^T c = H_5 (... (H_0 c))
     out.append(ind + ', '.join(f'c{k}' for k in range(8)) + ' = ' +
                ', '.join(f'col6[{k}, l]' for k in range(8)))
-    for j in range(8):
-        out.append(ind + f'e{j} = ' + fdot([(q[k][j], f'c{k}') for k in range(8)]))
+    x = [f'c{k}' for k in range(8)]
+    for k in range(6):
+        _reflect(out, ind, x, k, vs[k], f'beta{k}')
     for j in range(6):
-        out.append(ind + f'C[6, {j}, l] = e{j}')
-    out.append(ind + 'C[6, 6, l] = math.sqrt(fma(e7, e7, fma(e6, e6, 1.0)))')
+        out.append(ind + f'C[6, {j}, l] = {x[j]}')
+    out.append(ind + f'C[6, 6, l] = math.sqrt(fma({x[7]}, {x[7]}, fma({x[6]}, {x[6]}, 1.0)))')
+    return out
+
+
+def _apply_q1_source():
+    """apply_q1(V, S, out, accumulate): out (+)= Q1 y, y = S[10:16], from the reflectors."""
+    out = ['', '', '@numba.njit(**_JIT)', 'def apply_q1(V, S, out, accumulate):',
+           '    """out[:8] (+)= Q1 y = H_0 (... (H_5 [y; 0])) per lane, y = S[10:16] (6), the',
+           '    reflectors in V as qr_triangle leaves them."""',
+           '    for l in range(LANES):']
+    ind = ' ' * 8
+    vs = []
+    for k in range(6):
+        v = [None] * k + [f'w{k}_{i}' for i in range(k, 8)]
+        vs.append(v)
+        out.append(ind + ', '.join(v[k:]) + ' = ' +
+                   ', '.join(f'V[{k}, {i}, l]' for i in range(k, 8)))
+    out.append(ind + ', '.join(f'b{k}' for k in range(6)) + ' = ' +
+               ', '.join(f'V[6, {k}, l]' for k in range(6)))
+    out.append(ind + ', '.join(f'y{i}' for i in range(6)) + ' = ' +
+               ', '.join(f'S[{10 + i}, l]' for i in range(6)))
+    x = [f'y{i}' for i in range(6)] + ['0.0', '0.0']
+    for k in range(5, -1, -1):
+        _reflect(out, ind, x, k, vs[k], f'b{k}')
+    for i in range(8):
+        out.append(ind + f'out[{i}, l] = out[{i}, l] + {x[i]} if accumulate else {x[i]}')
     return out
 
 
