@@ -48,8 +48,8 @@ of divisions, other but equivalent formulas, Ericson's segment
 distance, fused multiply-adds, the Jacobi stopping bound): measured against numpy (40,000
 random poses, thesis trajectories a-d, 5,000 rigid-robot poses) <= 4e-15 on q and
 clearances, <= 9e-15 on sigma_min and cond (relative; 8e-15 before the bound and fma, the
-rigid robot's), <= 8e-14 on the margin, verdict bits identical; tensions and zeta_9 <= 1e-12
-relative to max(1, |value|), as the per-pose kernel (the polygon centroid is that
+rigid robot's), <= 9e-14 on the margin, verdict bits identical; tensions and zeta_9
+<= 1.3e-12 relative to max(1, |value|), as the per-pose kernel (the polygon centroid is that
 ill-conditioned on a few poses).
 test/test_batch_check.py holds every figure to 1e-12 on its sample.
 """
