@@ -127,6 +127,16 @@ class Suite:
         self.probe.wait_status(MONITOR_STATUS + 'verdicts', timeout=timeout,
                                since=time.monotonic())
 
+    def wait_monitor_matched(self, timeout=30.0):
+        """Until the (restarted) monitor's approved_setpoints publisher is matched by every
+        subscriber in the graph: an approval published before that is lost for the
+        subscriber (volatile durability), as it would be for an actuator still connecting."""
+        def matched(status):
+            wanted = self.probe.node.count_subscribers('approved_setpoints')
+            return wanted >= 1 and int(values(status).get('subscribers', -1)) >= wanted
+        self.probe.wait_status(MONITOR_STATUS + 'approved_setpoints publishers', matched,
+                               timeout=timeout, since=time.monotonic())
+
     def command(self, pose, stamp, timeout=10.0):
         """Send one pose_command and return its verdict (repeats until the path is up)."""
         key = stamp_text(stamp)
@@ -248,10 +258,14 @@ def test_restarted_monitor_checks_the_motion_from_the_last_approved_pose(suite):
     home = stream_pose(stream_index(last['stamp'])[0])
     verdict = s.command(home, (9000, 1))
     assert verdict.message == 'approved', verdict.message
+    # the verdict may overtake the setpoint (separate writers): kill only once it arrived
+    wait_until(lambda: '9000.000000001' in {r['stamp'] for r in s.rows()}, 10.0,
+               what='the approval before the kill')
     target = tunnelling_pose(home)
     kill9(s.monitor)
     s.start_monitor()
     s.wait_monitor_ready()
+    s.wait_monitor_matched()
     # safe on its own, but the straight motion from the last approved pose collides
     verdict = s.command(target, (9000, 2))
     assert verdict.message.startswith('veto: '), verdict.message

@@ -667,7 +667,10 @@ class SafetyMonitor(Node):
             'approved_setpoints publishers', error if self._other_publishers else ok,
             ('another publisher on approved_setpoints: ' + ', '.join(self._other_publishers))
             if self._other_publishers else 'safety monitor is the only publisher',
-            {'others': ', '.join(self._other_publishers)}))
+            # matched subscribers (the actuator, recorders): a restarted monitor's approvals
+            # reach a subscriber only once discovery has matched it (volatile durability)
+            {'others': ', '.join(self._other_publishers),
+             'subscribers': self._approved_pub.get_subscription_count()}))
         return out
 
     def _state_signature(self, now: float) -> tuple:
