@@ -338,6 +338,14 @@ class LightProbe:
             return [(t, s) for t, array in self.diagnostics if t >= since
                     for s in array.status if s.name == name]
 
+    def status_stamps(self, name: str, since: float = 0.0) -> list[float]:
+        """Header stamps (s, the publishing node's clock) of the /diagnostics arrays that
+        carry a status called `name`, of those that arrived at or after `since`."""
+        with self.lock:
+            return [a.header.stamp.sec + 1e-9 * a.header.stamp.nanosec
+                    for t, a in self.diagnostics
+                    if t >= since and any(s.name == name for s in a.status)]
+
     def latest_status(self, name: str, since: float = 0.0):
         found = self.statuses(name, since)
         return found[-1][1] if found else None

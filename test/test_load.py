@@ -7,16 +7,15 @@ nodes is sampled with psutil during the run.
 
 - 1 kHz (CI 5 s, CDPM_TWIN_LONG=1: 60 s): every command is checked and approved (the stream
   is safe and continuous): zero loss end to end, in order; nothing dropped on /diagnostics;
-  /diagnostics at least once a second; RSS bounded.
+  /diagnostics published and arriving at least once a second; RSS bounded.
 - 10 kHz flood (CI 2 s, long: 10 s), more than the twin can check: both nodes stay responsive
-  (/diagnostics from each at least once a second throughout), RSS bounded, what is dropped is
-  counted and reported on /diagnostics (received + dropped = sent, checked + unchecked =
-  forwarded, the monitor's own validation of pose_command: seen + unvalidated = sent), also
-  what DDS itself loses (`lost_in_dds`, in those counts) while the probe's idle publishers
-  make two writers on each command topic, and nothing unchecked is forwarded: every
-  approved_setpoints message is for a command that was sent, safe per check_poses, with the
-  IK positions, in command order. A /diagnostics gap above 1 s under the flood is an open
-  defect (xfail, after every count has been checked).
+  (each publishes its /diagnostics status at least once a second throughout), RSS bounded,
+  what is dropped is counted and reported on /diagnostics (received + dropped = sent,
+  checked + unchecked = forwarded), also what DDS itself loses (`lost_in_dds`, in those
+  counts) while the probe's idle publishers make two writers on each command topic, and nothing unchecked is forwarded: every approved_setpoints message is for a
+  command that was sent, safe per check_poses, with the IK positions, in command order. A
+  status more than 1 s after the previous one under the flood, by when it was published
+  (header stamps) or when it arrived at the probe, is open (xfail, after every other check).
 No timing assertion beyond these liveness bounds.
 """
 import os
@@ -96,7 +95,7 @@ class Twin:
         try:
             wait_until(lambda: any(r.get('start') for r in read_jsonl(out)), 30.0,
                        what='the stream to start')
-            t_start = time.monotonic()
+            t_start, wall_start = time.monotonic(), time.time()
             while streamer.poll() is None:
                 for name, proc in procs.items():
                     rss[name].append(proc.memory_info().rss)
@@ -104,7 +103,7 @@ class Twin:
                 time.sleep(0.25)
                 if time.monotonic() - t_start > duration_s + 60:
                     raise AssertionError('the streamer did not finish')
-            t_end = time.monotonic()
+            t_end, wall_end = time.monotonic(), time.time()
         finally:
             stop(streamer)
         summary = [r for r in read_jsonl(out) if r.get('done')][-1]
@@ -118,6 +117,11 @@ class Twin:
         monitor_times = [t for t, _ in self.probe.statuses(MONITOR_STATUS + 'verdicts',
                                                            t_start)]
         kinematics_times = [t for t, _ in self.probe.statuses(KINEMATICS_STATUS, t_start)]
+        # when each node published (its header stamps, wall clock): its own liveness, apart
+        # from the delivery to the probe
+        published = {name: self.probe.status_stamps(status, t_start - 5.0)
+                     for name, status in (('monitor', MONITOR_STATUS + 'verdicts'),
+                                          ('kinematics', KINEMATICS_STATUS))}
         delta_m = {k: m1.get(k, 0) - m0.get(k, 0) for k in m1}
         delta_k = {k: k1.get(k, 0) - k0.get(k, 0) for k in k1}
         lost_total = max([r['lost'] for r in read_jsonl(self.approved_path) if 'lost' in r],
@@ -128,7 +132,9 @@ class Twin:
                 'recorder_lost': recorder_lost,
                 'rss': {n: (v[0], max(v), v[-1]) for n, v in rss.items() if v},
                 'gap_monitor_s': diagnostics_gaps(monitor_times, t_start, t_end),
-                'gap_kinematics_s': diagnostics_gaps(kinematics_times, t_start, t_end)}
+                'gap_kinematics_s': diagnostics_gaps(kinematics_times, t_start, t_end),
+                'published_gap_s': {name: diagnostics_gaps(stamps, wall_start, wall_end)
+                                    for name, stamps in published.items()}}
 
     def close(self):
         self.probe.close()
@@ -163,7 +169,8 @@ def check_forwarded(run):
 
 
 def report(name, run):
-    figures = {k: run[k] for k in ('sent', 'gap_monitor_s', 'gap_kinematics_s')}
+    figures = {k: run[k] for k in ('sent', 'gap_monitor_s', 'gap_kinematics_s',
+                                   'published_gap_s')}
     figures['approved'] = len(run['rows'])
     figures['recorder_lost'] = run['recorder_lost']
     figures['rate_hz'] = round(run['summary'].get('rate_hz', 0.0), 1)
@@ -186,6 +193,7 @@ def assert_bounded(run):
         assert peak - first <= RSS_GROWTH_MAX, f'{name} RSS grew {first} -> {peak}'
     assert run['gap_monitor_s'] <= LIVENESS_S, run['gap_monitor_s']
     assert run['gap_kinematics_s'] <= LIVENESS_S, run['gap_kinematics_s']
+    assert max(run['published_gap_s'].values()) <= LIVENESS_S, run['published_gap_s']
 
 
 def one_khz(twin, duration_s):
@@ -237,11 +245,16 @@ def flood(twin, duration_s):
     assert len(run['rows']) <= mon['approved'] <= len(run['rows']) + lost, (mon, lost)
     for name, (first, peak, _) in run['rss'].items():
         assert peak - first <= RSS_GROWTH_MAX, f'{name} RSS grew {first} -> {peak}'
+    # Open: a status more than 1 s after the previous one, by the header stamps (when the node
+    # published: the kinematics node's timer starved for 1.5 s before it published from the
+    # command path as well; measured since on a quiet machine: <= 0.70 s kinematics, <= 0.83 s
+    # monitor in 15 floods) or by arrival at the probe (delivery on a CPU-bound 2-core
+    # machine: the streamer, both nodes, the recorder and the probe share it).
+    published = run['published_gap_s']
     gaps = {'monitor': run['gap_monitor_s'], 'kinematics': run['gap_kinematics_s']}
-    if max(gaps.values()) > LIVENESS_S:
-        # Open defect: every command is counted now (above), but taking all of a 10 kHz flood
-        # costs the nodes CPU that the shared 2-core machine does not always have.
-        pytest.xfail(f'defect: /diagnostics gap above {LIVENESS_S} s under the flood: {gaps}')
+    if max(*gaps.values(), *published.values()) > LIVENESS_S:
+        pytest.xfail(f'open: /diagnostics more than {LIVENESS_S} s apart under the flood: '
+                     f'published {published}, arrived {gaps}')
     return run
 
 

@@ -60,8 +60,8 @@ DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 # take in time DDS reports to it as lost.
 REJECTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                            reliability=ReliabilityPolicy.RELIABLE)
-# The diagnostics timer runs a little faster than diagnostics_period_s, so that timer jitter
-# never makes a gap between two statuses longer than the period.
+# The status is due a little before diagnostics_period_s, so that timer jitter and delivery
+# never make a gap between two statuses longer than the period.
 DIAGNOSTICS_TIMER_FACTOR = 0.9
 
 
@@ -79,6 +79,7 @@ class KinematicsNode(Node):
         self._candidate_failures = 0
         self._candidates_skipped = 0               # forwarded while no one subscribed
         self._last_level = None
+        self._last_diagnostics_time = -np.inf       # time.monotonic() of the last status
         self._pose_pub = self.create_publisher(JointState, 'pose_to_check', STREAM_QOS)
         self._candidate_pub = self.create_publisher(JointState, 'candidate_setpoints',
                                                     STREAM_QOS)
@@ -91,8 +92,8 @@ class KinematicsNode(Node):
                                  RECEIVE_QOS),
             DrainingSubscription(self, PoseStamped, 'pose_command_6dof',
                                  self._on_pose_command_6dof, RECEIVE_QOS)]
-        self.create_timer(self._diagnostics_period_s * DIAGNOSTICS_TIMER_FACTOR,
-                          self._publish_diagnostics)
+        self._diagnostics_due_s = self._diagnostics_period_s * DIAGNOSTICS_TIMER_FACTOR
+        self.create_timer(self._diagnostics_due_s, self._publish_diagnostics)
         self.get_logger().info(
             f"manipulator '{self._manipulator.name}' from {self._manipulator_file}; "
             f"frame '{self._frame_id}'")
@@ -125,7 +126,7 @@ class KinematicsNode(Node):
                       'Stroke s23 [m] of a 6-DOF command before any 7-DOF command',
                       read_only=False, floating_range=(manip.stroke_min_m, manip.stroke_max_m))
         self._diagnostics_period_s = self._declare(
-            'diagnostics_period_s', 1.0, 'Period of the /diagnostics status [s]',
+            'diagnostics_period_s', 0.5, 'Period of the /diagnostics status [s]',
             floating_range=(0.05, 10.0))
         self._stroke_resolution = self._declare(
             'stroke_resolution', 'automatic',
@@ -201,6 +202,11 @@ class KinematicsNode(Node):
         # The pose goes out first: the monitor's check is on the critical path, candidates not.
         self._pose_pub.publish(pose_message(command))
         self._forwarded += 1
+        # Under a flood the command callbacks run back to back and the EventsExecutor runs
+        # the diagnostics timer late (measured: 1.5 s without a status at 10 kHz); the
+        # status is published from here as well when it is due (~0.1 us to check).
+        if time.monotonic() - self._last_diagnostics_time >= self._diagnostics_due_s:
+            self._publish_diagnostics()
         if self._candidate_pub.get_subscription_count() == 0:
             # nobody listens: rclpy would still build and serialise the message (~50 us of a
             # ~300 us command at 1 kHz); computed again as soon as a subscriber is matched
@@ -221,11 +227,13 @@ class KinematicsNode(Node):
 
     # -- diagnostics ---------------------------------------------------------------------------
     def _publish_diagnostics(self, only_on_change: bool = False) -> None:
-        recent = time.monotonic() - self._last_drop_time <= self._diagnostics_period_s
+        now = time.monotonic()
+        recent = now - self._last_drop_time <= self._diagnostics_period_s
         level = DiagnosticStatus.WARN if recent else DiagnosticStatus.OK
         if only_on_change and level == self._last_level:
             return
         self._last_level = level
+        self._last_diagnostics_time = now
         values = {'received': sum(c.received - c.waiting - c.overload for c in self._commands),
                   'dropped_overload': sum(c.overload + c.lost for c in self._commands),
                   'lost_in_dds': sum(c.lost for c in self._commands),

@@ -774,7 +774,7 @@ def latency_runs(scenarios: list) -> list:
 
 
 def _chain_summary(runs: list) -> dict:
-    """Runs of one scenario: median p50 / p99 and CPU per message, max of max, sum of lost;
+    """Runs of one scenario (a one-hop or a chain latency run): median p50 / p99 and CPU per message, max of max, sum of lost;
     the runs themselves under 'runs'."""
     ok = [r for r in runs if 'p99_ms' in r]
     if not ok:
@@ -811,20 +811,11 @@ def row4(ctx) -> dict:
         runs = [[latency_run('one_hop', s.hop_seconds, e) for e in executors]
                 for _ in range(s.hop_runs)]
     for k, executor in enumerate(executors):
-        mine = [run[k] for run in runs]
-        ok = [r for r in mine if 'p99_ms' in r]
-        summary = {'runs': mine, 'concurrent_with_other_executor': s.quick,
-                   'seconds_per_run': s.hop_seconds}
-        if ok:
-            summary.update({
-                'p50_ms': _median([r['p50_ms'] for r in ok]),
-                'p99_ms': _median([r['p99_ms'] for r in ok]),
-                'max_ms': max(r['max_ms'] for r in ok),
-                'lost': sum(r['lost'] for r in ok)})
+        summary = _chain_summary([run[k] for run in runs])
+        summary['concurrent_with_other_executor'] = s.quick
+        if 'p99_ms' in summary:
             figures[f'one_hop_{executor}_p50_ms'] = summary['p50_ms']
             figures[f'one_hop_{executor}_p99_ms'] = summary['p99_ms']
-        else:
-            summary['not_available'] = mine[0].get('not_available', 'no figures')
         details[f'one_hop_{executor}'] = summary
     nodes = [os.path.join(PACKAGE_ROOT, 'cdpm_twin', 'nodes', f'{n}.py')
              for n in ('kinematics_node', 'safety_monitor')]
