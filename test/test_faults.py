@@ -133,9 +133,9 @@ class Suite:
         subscriber (volatile durability), as it would be for an actuator still connecting."""
         def matched(status):
             wanted = self.probe.node.count_subscribers('approved_setpoints')
-            return wanted >= 1 and int(values(status).get('subscribers', -1)) >= wanted
-        self.probe.wait_status(MONITOR_STATUS + 'approved_setpoints publishers', matched,
-                               timeout=timeout, since=time.monotonic())
+            return wanted >= 1 and int(values(status)['approved_setpoints']) >= wanted
+        self.probe.wait_status(MONITOR_STATUS + 'outputs', matched, timeout=timeout,
+                               since=time.monotonic())
 
     def command(self, pose, stamp, timeout=10.0):
         """Send one pose_command and return its verdict (repeats until the path is up)."""

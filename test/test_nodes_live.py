@@ -199,7 +199,7 @@ def test_diagnostics_report_the_stream_and_go_stale(twin):
     assert stale.message == 'command stream stale'
     statuses = {s.name for _, a in twin.probe.diagnostics for s in a.status}
     for part in ('collision', 'singularity', 'limits', 'command stream', 'check latency',
-                 'verdicts', 'approved_setpoints publishers'):
+                 'verdicts', 'approved_setpoints publishers', 'outputs'):
         assert f'cdpm_twin/safety_monitor: {part}' in statuses
 
 

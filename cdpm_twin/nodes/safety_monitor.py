@@ -667,10 +667,14 @@ class SafetyMonitor(Node):
             'approved_setpoints publishers', error if self._other_publishers else ok,
             ('another publisher on approved_setpoints: ' + ', '.join(self._other_publishers))
             if self._other_publishers else 'safety monitor is the only publisher',
-            # matched subscribers (the actuator, recorders): a restarted monitor's approvals
-            # reach a subscriber only once discovery has matched it (volatile durability)
-            {'others': ', '.join(self._other_publishers),
-             'subscribers': self._approved_pub.get_subscription_count()}))
+            {'others': ', '.join(self._other_publishers)}))
+        # Who listens (matched subscriptions per output: the actuator, recorders, viewers):
+        # a message published before a subscriber is matched never reaches it (volatile
+        # durability), so whoever starts a monitor waits for this before commanding it.
+        outputs = {pub.topic_name.lstrip('/'): pub.get_subscription_count()
+                   for pub in (self._approved_pub, self._verdict_pub, self._clearances_pub,
+                               self._marker_pub)}
+        out.append(status('outputs', ok, 'matched subscriptions per output topic', outputs))
         return out
 
     def _state_signature(self, now: float) -> tuple:

@@ -31,6 +31,7 @@ from ..model.manipulator import package_share_path  # noqa: E402
 from ..model.trajectory import THESIS_TRAJECTORY_NAMES  # noqa: E402
 
 STAMP_KEY = 'stamp'   # the verdict's KeyValue with the command stamp 'sec.nanosec'
+MONITOR_OUTPUTS_STATUS = 'cdpm_twin/safety_monitor: outputs'   # msg_docs/topics.md
 
 
 def stamp_ns(stamp) -> int:
@@ -87,7 +88,7 @@ class Listener:
     """An rclpy node that collects verdicts, approved setpoints and clearances by stamp."""
 
     def __init__(self, context):
-        from diagnostic_msgs.msg import DiagnosticStatus
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
         import rclpy
@@ -95,7 +96,11 @@ class Listener:
         qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
         self.lock = threading.Lock()
         self.verdicts, self.approved, self.clearances = {}, {}, {}
+        self.monitor_outputs: dict[str, int] | None = None   # the monitor's 'outputs' status
         self.node.create_subscription(DiagnosticStatus, 'verdict', self._on_verdict, qos)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
+                                      QoSProfile(depth=100,
+                                                 reliability=ReliabilityPolicy.RELIABLE))
         self.node.create_subscription(JointState, 'approved_setpoints', self._on_approved, qos)
         self.node.create_subscription(JointState, 'clearances', self._on_clearances, qos)
 
@@ -121,6 +126,16 @@ class Listener:
             self.approved[stamp_ns(msg.header.stamp)] = (list(msg.position), list(msg.velocity),
                                                          list(msg.effort))
 
+    def _on_diagnostics(self, msg):
+        for status in msg.status:
+            if status.name == MONITOR_OUTPUTS_STATUS:
+                try:
+                    counts = {kv.key: int(kv.value) for kv in status.values}
+                except ValueError:
+                    continue
+                with self.lock:
+                    self.monitor_outputs = counts
+
     def _on_clearances(self, msg):
         with self.lock:
             self.clearances[stamp_ns(msg.header.stamp)] = list(msg.position)
@@ -128,6 +143,25 @@ class Listener:
     def reset(self):
         with self.lock:
             self.verdicts, self.approved, self.clearances = {}, {}, {}
+
+
+def wait_for_matched_outputs(listener: Listener, topics: tuple[str, ...],
+                             timeout_s: float = 10.0) -> bool:
+    """Wait until the (freshly started) monitor reports, in its 'outputs' status, every
+    subscription of `topics` in the graph as matched (the listener's and the recorder's):
+    what it publishes before that never reaches a subscriber still being matched. False
+    (and a line on stdout) when that takes longer than timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with listener.lock:
+            outputs = listener.monitor_outputs
+        if outputs is not None and all(
+                outputs.get(t, 0) >= listener.node.count_subscribers(t) for t in topics):
+            return True
+        time.sleep(0.05)
+    print(f'main job: the monitor did not report every subscriber of {", ".join(topics)} '
+          f'as matched within {timeout_s} s (last report {outputs}); going on')
+    return False
 
 
 def wait_for_graph(node, subscriptions: dict[str, int], timeout_s: float = 30.0) -> None:
@@ -150,6 +184,8 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
     params = package_share_path('params')
     logs = os.path.join(out_dir, 'logs')
     os.makedirs(logs, exist_ok=True)
+    with listener.lock:
+        listener.monitor_outputs = None        # the previous trajectory's monitor's
     monitor = start_node('safety_monitor', os.path.join(params, 'safety_monitor.yaml'),
                          log_path=os.path.join(logs, f'safety_monitor_{name}.log'))
     kinematics = start_node('kinematics_node', os.path.join(params, 'kinematics_node.yaml'),
@@ -163,6 +199,7 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
         deadline = time.monotonic() + 30
         while listener.node.count_publishers('verdict') < 1 and time.monotonic() < deadline:
             time.sleep(0.05)
+        wait_for_matched_outputs(listener, ('approved_setpoints', 'verdict', 'clearances'))
         time.sleep(0.5)   # let the latched start-up verdict (if any) arrive before counting
         listener.reset()
         steps = command_steps(bag_path)
