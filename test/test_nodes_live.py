@@ -201,6 +201,15 @@ def test_diagnostics_report_the_stream_and_go_stale(twin):
     for part in ('collision', 'singularity', 'limits', 'command stream', 'check latency',
                  'verdicts', 'approved_setpoints publishers', 'outputs'):
         assert f'cdpm_twin/safety_monitor: {part}' in statuses
+    # the monitor's matched subscriptions per output, as the graph counts them
+    topics = ('approved_setpoints', 'verdict', 'clearances', 'markers')
+
+    def matches_graph(status):
+        counts = status_values(status)
+        return all(int(counts[t]) == twin.probe.node.count_subscribers(t) for t in topics)
+    outputs = twin.probe.wait_status('cdpm_twin/safety_monitor: outputs', matches_graph,
+                                     timeout=5.0, since=time.monotonic())
+    assert int(status_values(outputs)['verdict']) >= 1     # at least the probe's
 
 
 def test_markers_show_the_collision(twin):
