@@ -12,10 +12,11 @@ nodes is sampled with psutil during the run.
   (each publishes its /diagnostics status at least once a second throughout), RSS bounded,
   what is dropped is counted and reported on /diagnostics (received + dropped = sent,
   checked + unchecked = forwarded), also what DDS itself loses (`lost_in_dds`, in those
-  counts) while the probe's idle publishers make two writers on each command topic, and nothing unchecked is forwarded: every approved_setpoints message is for a
-  command that was sent, safe per check_poses, with the IK positions, in command order. A
-  status more than 1 s after the previous one under the flood, by when it was published
-  (header stamps) or when it arrived at the probe, is open (xfail, after every other check).
+  counts) while the probe's idle publishers make two writers on each command topic, and
+  nothing unchecked is forwarded: every approved_setpoints message is for a command that was
+  sent, safe per check_poses, with the IK positions, in command order. A status more than
+  1 s after the previous one under the flood, by when it was published (header stamps) or
+  when it arrived at the probe, is open (xfail, after every other check).
 No timing assertion beyond these liveness bounds.
 """
 import os

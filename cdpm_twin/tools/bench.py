@@ -774,8 +774,8 @@ def latency_runs(scenarios: list) -> list:
 
 
 def _chain_summary(runs: list) -> dict:
-    """Runs of one scenario (a one-hop or a chain latency run): median p50 / p99 and CPU per message, max of max, sum of lost;
-    the runs themselves under 'runs'."""
+    """Runs of one scenario (one-hop or chain latency runs): median p50 / p99 and CPU per
+    message, max of max, sum of lost; the runs themselves under 'runs'."""
     ok = [r for r in runs if 'p99_ms' in r]
     if not ok:
         return {'not_available': runs[0].get('not_available', 'no figures') if runs

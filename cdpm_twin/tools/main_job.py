@@ -152,6 +152,7 @@ def wait_for_matched_outputs(listener: Listener, topics: tuple[str, ...],
     what it publishes before that never reaches a subscriber still being matched. False
     (and a line on stdout) when that takes longer than timeout_s."""
     deadline = time.monotonic() + timeout_s
+    outputs = None
     while time.monotonic() < deadline:
         with listener.lock:
             outputs = listener.monitor_outputs
