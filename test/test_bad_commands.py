@@ -3,7 +3,8 @@ against the real kinematics_node and safety_monitor processes over DDS (no mocks
 
 Rejections: the kinematics node drops a malformed command (and counts it on /diagnostics) and
 sends the monitor a notice on rejected_commands; the safety monitor publishes
-'rejected: <reason>' on verdict (and validates pose_to_check and the notices themselves). Nothing of a malformed command may reach approved_setpoints (checked by the recorder
+'rejected: <reason>' on verdict (and validates pose_to_check and the notices themselves).
+Nothing of a malformed command may reach approved_setpoints (checked by the recorder
 process), and both nodes must go on approving good commands.
 """
 import math
