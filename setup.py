@@ -43,6 +43,7 @@ setup(
             'recorder = cdpm_twin.nodes.recorder:main',
             'replay = cdpm_twin.nodes.replay:main',
             'bringup = cdpm_twin.nodes.bringup:main',
+            'twin_container = cdpm_twin.nodes.twin_container:main',
             'cdpm-twin = cdpm_twin.cli:main',
         ],
     },

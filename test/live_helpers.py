@@ -40,12 +40,14 @@ def node_env(domain_id: int | None = None) -> dict:
     return env
 
 
-def spawn_node(module: str, params_file: str, log_path: str, domain_id: int | None = None,
+def spawn_node(module: str, params_file, log_path: str, domain_id: int | None = None,
                extra_args=()) -> subprocess.Popen:
-    """Start cdpm_twin.nodes.<module> with a parameter file; output goes to log_path."""
+    """Start cdpm_twin.nodes.<module> with a parameter file (or a list of them, e.g. for
+    twin_container); output goes to log_path."""
     log = open(log_path, 'w', encoding='utf-8')
+    files = [params_file] if isinstance(params_file, str) else list(params_file)
     command = [sys.executable, '-m', f'cdpm_twin.nodes.{module}', '--ros-args',
-               '--params-file', params_file, *extra_args]
+               *[arg for f in files for arg in ('--params-file', f)], *extra_args]
     proc = subprocess.Popen(command, cwd=REPO_ROOT, env=node_env(domain_id), stdout=log,
                             stderr=subprocess.STDOUT)
     proc.log_path = log_path
@@ -352,11 +354,13 @@ class Twin:
     """kinematics_node + safety_monitor + recorder subprocesses and a Probe, in one domain.
 
     expected: stamp text -> {'pose': [7], 'rate': [7] or None} of every command the test will
-    send that may be approved (the recorder flags any other approved stamp).
+    send that may be approved (the recorder flags any other approved stamp). composed: both
+    nodes in one twin_container process (then `kinematics` and `monitor` are that process).
     """
 
     def __init__(self, folder, expected: dict, domain_id: int | None = None,
-                 monitor_params: str | None = None, kinematics_params: str | None = None):
+                 monitor_params: str | None = None, kinematics_params: str | None = None,
+                 composed: bool = False):
         from cdpm_twin.nodes.messages import stamp_text
         self.folder = str(folder)
         self.domain_id = domain_id
@@ -367,11 +371,18 @@ class Twin:
             json.dump(expected, stream)
         self.approved_path = os.path.join(self.folder, 'approved.jsonl')
         self.monitor_params = monitor_params or params_path('safety_monitor.yaml')
-        self.kinematics = spawn_node(
-            'kinematics_node', kinematics_params or params_path('kinematics_node.yaml'),
-            os.path.join(self.folder, 'kinematics_node.log'), domain_id)
-        self.monitor = spawn_node('safety_monitor', self.monitor_params,
-                                  os.path.join(self.folder, 'safety_monitor.log'), domain_id)
+        kinematics_params = kinematics_params or params_path('kinematics_node.yaml')
+        if composed:
+            self.kinematics = self.monitor = spawn_node(
+                'twin_container', [kinematics_params, self.monitor_params],
+                os.path.join(self.folder, 'twin_container.log'), domain_id)
+        else:
+            self.kinematics = spawn_node('kinematics_node', kinematics_params,
+                                         os.path.join(self.folder, 'kinematics_node.log'),
+                                         domain_id)
+            self.monitor = spawn_node('safety_monitor', self.monitor_params,
+                                      os.path.join(self.folder, 'safety_monitor.log'),
+                                      domain_id)
         self.recorder = spawn_recorder(self.approved_path, self.expected_path,
                                        os.path.join(self.folder, 'recorder.log'), domain_id,
                                        self.monitor_params)

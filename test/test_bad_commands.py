@@ -283,3 +283,24 @@ def test_bad_parameter_file_stops_the_monitor(tmp_path):
         shown = 'tension_maxx' if key == 'bad_manipulator_key' else key
         assert f"'{shown}'" in output and words in output, output
         assert 'Traceback' not in output, output
+
+
+def test_bad_parameter_file_stops_the_twin_container(tmp_path):
+    """Composed (nodes/twin_container.py), a bad key in either node's file stops the process
+    with exit code 2 and a message that names the key, as each node does alone."""
+    monitor = tmp_path / 'safety_monitor.yaml'
+    monitor.write_text('safety_monitor:\n  ros__parameters:\n    sigma_min_threshold: .nan\n')
+    kinematics = tmp_path / 'kinematics_node.yaml'
+    kinematics.write_text('kinematics_node:\n  ros__parameters:\n    stroke_resolution: bogus\n')
+    cases = [(params_path('kinematics_node.yaml'), monitor, "'sigma_min_threshold'"),
+             (kinematics, params_path('safety_monitor.yaml'), "'stroke_resolution'")]
+    procs = [subprocess.Popen(
+        [sys.executable, '-m', 'cdpm_twin.nodes.twin_container', '--ros-args',
+         '--params-file', str(kin), '--params-file', str(mon)], cwd=REPO_ROOT,
+        env=node_env(DOMAIN_ID), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for kin, mon, _ in cases]
+    for (_, _, key), proc in zip(cases, procs):
+        output, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 2, output
+        assert key in output and '[twin_container] start-up failed' in output, output
+        assert 'Traceback' not in output, output

@@ -41,6 +41,11 @@ def test_quick_bench_reports_every_row(tmp_path):
         assert figures, f'row {key}: no figures'
         assert all(_numeric(v) for v in figures.values()), (key, figures)
         assert all(_numeric(v) for v in row.get('baseline', {}).values()), key
+    if 'not_available' not in result['rows']['4']:
+        # both deployments of the twin, each against a bare chain with the same hops
+        row4 = result['rows']['4']
+        assert {'twin_p99_ms', 'twin_composed_p99_ms'} <= set(row4['figures']), row4
+        assert {'bare_chain_p99_ms', 'bare_composed_p99_ms'} <= set(row4['baseline']), row4
     for key in ('1', '2'):     # the model rows never depend on colleagues' modules
         assert 'not_available' not in result['rows'][key]
     assert '| 1 |' in done.stdout and '| 6 |' in done.stdout

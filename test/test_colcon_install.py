@@ -16,7 +16,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NODE_EXECUTABLES = {'kinematics_node': 'kinematics_node', 'safety_monitor': 'safety_monitor',
                     'recorder': 'recorder'}
 ALL_EXECUTABLES = ('kinematics_node', 'safety_monitor', 'recorder', 'replay', 'bringup',
-                   'cdpm-twin')
+                   'twin_container', 'cdpm-twin')
 
 
 @pytest.fixture(scope='module')

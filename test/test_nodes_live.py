@@ -1,4 +1,6 @@
 """Live test of kinematics_node and safety_monitor: separate processes over DDS, no mocks.
+Every test runs twice: with each node in its own process, and with both composed in one
+twin_container process (nodes/twin_container.py; the recorder and the probe stay separate).
 
 The test process (a Probe node) publishes the thesis trajectories as pose_command, stamped
 (sec = step, 1-based; nanosec = a code per run) so that every reply maps to its step. A third
@@ -30,6 +32,8 @@ MANIP = thesis_manipulator()
 # last test stays in its domain's graph for Fast DDS's 20 s lease, which other modules of the
 # session must not see.
 DOMAIN_ID = int(os.environ['ROS_DOMAIN_ID']) % 100 + 101
+# ... and one for the composed run, also in 101..200 (50 apart: no other module's)
+COMPOSED_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 50) % 100 + 101
 
 
 def poses_of(name):
@@ -53,9 +57,11 @@ def expected_commands():
     return out
 
 
-@pytest.fixture(scope='module')
-def twin(tmp_path_factory):
-    twin = Twin(tmp_path_factory.mktemp('live'), expected_commands(), DOMAIN_ID)
+@pytest.fixture(scope='module', params=['separate', 'composed'])
+def twin(request, tmp_path_factory):
+    composed = request.param == 'composed'
+    twin = Twin(tmp_path_factory.mktemp(f'live_{request.param}'), expected_commands(),
+                COMPOSED_DOMAIN_ID if composed else DOMAIN_ID, composed=composed)
     try:
         yield twin.start()
     finally:
@@ -238,7 +244,9 @@ def test_markers_show_the_collision(twin):
 
 
 def test_no_approval_once_the_monitor_is_killed(twin):
-    """SIGKILL the monitor: commands keep coming and being resolved, nothing is approved."""
+    """SIGKILL the monitor: commands keep coming and being resolved, nothing is approved.
+    Composed, the kill takes the kinematics node with it: nothing is resolved either."""
+    composed = twin.monitor is twin.kinematics
     twin.monitor.send_signal(signal.SIGKILL)
     twin.monitor.wait(5.0)
     code, poses = CODES['a_after_kill'], poses_of('a')
@@ -250,7 +258,11 @@ def test_no_approval_once_the_monitor_is_killed(twin):
         time.sleep(0.01)
     time.sleep(0.3)
     candidates = [m for _, m in twin.probe.candidates if m.header.stamp.nanosec == code]
-    assert len(candidates) > 100          # the kinematics node kept working
+    if composed:
+        assert candidates == [] and twin.kinematics.poll() is not None
+    else:
+        assert len(candidates) > 100          # the kinematics node kept working
+        assert twin.kinematics.poll() is None
     assert twin.approved(code=code) == []
-    assert twin.kinematics.poll() is None and twin.recorder.poll() is None
+    assert twin.recorder.poll() is None
     assert os.path.exists(twin.approved_path)

@@ -1,8 +1,8 @@
-"""Running one of the twin's nodes as a process: rclpy.init, build, spin, shut down.
+"""Running the twin's nodes as a process: rclpy.init, build, spin, shut down.
 
-Shared by kinematics_node and safety_monitor so that both start, fail and stop alike:
-exit code 0 on a normal shutdown (SIGINT/SIGTERM), 2 when start-up fails, with one line on
-stderr that names the parameter and no traceback.
+Shared by kinematics_node, safety_monitor and twin_container (both nodes in one process) so
+that all start, fail and stop alike: exit code 0 on a normal shutdown (SIGINT/SIGTERM), 2 when
+start-up fails, with one line on stderr that names the parameter and no traceback.
 """
 from __future__ import annotations
 
@@ -19,15 +19,25 @@ class StartupError(Exception):
 
 def spin_node(node_class, name: str, args=None) -> int:
     """rclpy.init, build `node_class()`, spin it with the EventsExecutor; the exit code."""
+    return spin_nodes([node_class], name, args)
+
+
+def spin_nodes(node_classes, name: str, args=None) -> int:
+    """rclpy.init, build each of `node_classes` (in order, in one context: one DDS
+    participant), spin them all with one EventsExecutor in this thread; the exit code."""
     try:
         rclpy.init(args=args)
     except Exception as error:  # noqa: BLE001 - e.g. an unreadable --params-file
         print(f'[{name}] cannot start: {error}', file=sys.stderr)
         return 2
+    nodes = []
     try:
-        node = node_class()
+        for node_class in node_classes:
+            nodes.append(node_class())
     except StartupError as error:
         print(f'[{name}] start-up failed: {error}', file=sys.stderr)
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
         return 2
     # Everything built so far (modules, numba dispatchers, the model) lives as long as the
@@ -37,7 +47,8 @@ def spin_node(node_class, name: str, args=None) -> int:
     gc.freeze()
     from rclpy.experimental import EventsExecutor
     executor = EventsExecutor()
-    executor.add_node(node)
+    for node in nodes:
+        executor.add_node(node)
     # The EventsExecutor of rclpy 7.1.6 never runs a callback in spin() or in a wait without
     # timeout (it busy-loops); waits with a timeout work, so spin in slices of 1 s.
     never = rclpy.Future()
@@ -48,6 +59,7 @@ def spin_node(node_class, name: str, args=None) -> int:
         pass
     finally:
         executor.shutdown()
-        node.destroy_node()
+        for node in reversed(nodes):
+            node.destroy_node()
         rclpy.try_shutdown()
     return 0

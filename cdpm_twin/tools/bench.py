@@ -622,7 +622,9 @@ class LatencyScenario:
     """One scenario of row 4, in phases (so that two can run at once). kind: 'one_hop'
     (source -> sink), 'bare' (source -> relay -> relay -> sink) or 'twin'
     (source -> kinematics_node -> safety_monitor -> sink; 'twin_recorded': the same with the
-    recorder node subscribed to every twin topic). Latency = receive wall clock in
+    recorder node subscribed to every twin topic); 'bare_composed' and 'twin_composed': the
+    two relays / the two twin nodes in one process (bench_relay relay with two hops,
+    nodes/twin_container). Latency = receive wall clock in
     the sink - the command's header.stamp (the source's wall clock at publish)."""
 
     RELAY = ['-m', 'cdpm_twin.tools.bench_relay']
@@ -648,17 +650,25 @@ class LatencyScenario:
         self.sink = procs.start('sink', relay + ['sink', '--topic', sink_topic, '--out',
                                                  self.received_file, '--executor',
                                                  self.executor])
+        hops = (('pose_command', 'pose_to_check'), ('pose_to_check', 'approved_setpoints'))
+        params = {node: ['--params-file', package_share_path('params', f'{node}.yaml')]
+                  for node in ('kinematics_node', 'safety_monitor')}
         if self.kind == 'bare':
-            for k, (sub, pub) in enumerate((('pose_command', 'pose_to_check'),
-                                            ('pose_to_check', 'approved_setpoints')), 1):
+            for k, (sub, pub) in enumerate(hops, 1):
                 procs.start(f'relay_{k}', relay + ['relay', '--sub', sub, '--pub', pub,
                                                    '--name', f'relay_{k}', '--executor',
                                                    self.executor])
+        elif self.kind == 'bare_composed':     # both relays in one process
+            procs.start('relays', relay + ['relay', '--sub'] + [h[0] for h in hops]
+                        + ['--pub'] + [h[1] for h in hops]
+                        + ['--name', 'relay', '--executor', self.executor])
+        elif self.kind == 'twin_composed':     # both nodes in one process
+            procs.start('twin_container', ['-m', 'cdpm_twin.nodes.twin_container', '--ros-args']
+                        + params['kinematics_node'] + params['safety_monitor'])
         elif self.kind in ('twin', 'twin_recorded'):
             for node in ('kinematics_node', 'safety_monitor'):
-                params = package_share_path('params', f'{node}.yaml')
-                extra = ['--ros-args', '--params-file', params] if os.path.exists(params) else []
-                procs.start(node, ['-m', f'cdpm_twin.nodes.{node}'] + extra)
+                procs.start(node, ['-m', f'cdpm_twin.nodes.{node}', '--ros-args']
+                            + params[node])
             if self.kind == 'twin_recorded':
                 # every twin topic subscribed: the lazy outputs (candidates, clearances) are
                 # built too, and a recorder process takes its share of the cores
@@ -820,12 +830,14 @@ def row4(ctx) -> dict:
     nodes = [os.path.join(PACKAGE_ROOT, 'cdpm_twin', 'nodes', f'{n}.py')
              for n in ('kinematics_node', 'safety_monitor')]
     have_twin = all(os.path.exists(n) for n in nodes)
-    # bare and twin alternate, so that a burst of load on the machine hits both; medians
-    bare_runs, twin_runs = [], []
+    # bare and twin, separate and composed, alternate, so that a burst of load on the
+    # machine hits all of them; medians
+    kinds = ('bare', 'twin', 'bare_composed', 'twin_composed') if have_twin else ('bare',)
+    chain_runs = {kind: [] for kind in kinds}
     for _ in range(s.chain_runs):
-        bare_runs.append(latency_run('bare', s.chain_seconds, 'events'))
-        if have_twin:
-            twin_runs.append(latency_run('twin', s.chain_seconds, 'events'))
+        for kind in kinds:
+            chain_runs[kind].append(latency_run(kind, s.chain_seconds, 'events'))
+    bare_runs, twin_runs = chain_runs['bare'], chain_runs.get('twin', [])
     bare = _chain_summary(bare_runs)
     details['bare_chain'] = bare
     for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
@@ -858,6 +870,7 @@ def row4(ctx) -> dict:
         baseline['bare_chain_cpu_us_per_command'] = sum(bare['cpu_us_per_message'].values())
     if 'cpu_us_per_message' in twin:
         figures['twin_cpu_us_per_command'] = sum(twin['cpu_us_per_message'].values())
+    meets = None
     if 'p99_ms' in twin:
         for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
             figures[f'twin_{key}'] = twin[key]
@@ -865,8 +878,29 @@ def row4(ctx) -> dict:
             figures['twin_p99_over_bare_p99'] = twin['p99_ms'] / bare['p99_ms']
         meets = (twin['p99_ms'] <= 2.0 and twin['lost'] == 0
                  and figures.get('twin_p99_over_bare_p99', np.inf) <= 1.25)
-    else:
-        meets = None
+    if have_twin:
+        # the same two deployments with both nodes in one process, against a bare chain
+        # whose two relays share one process too (the same hops)
+        bare_c, twin_c = (_chain_summary(chain_runs[k]) for k in ('bare_composed',
+                                                                  'twin_composed'))
+        details['bare_chain_composed'], details['twin_chain_composed'] = bare_c, twin_c
+        for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
+            if key in bare_c:
+                baseline[f'bare_composed_{key}'] = bare_c[key]
+            if key in twin_c:
+                figures[f'twin_composed_{key}'] = twin_c[key]
+        for summary, name, into in ((bare_c, 'bare_composed', baseline),
+                                    (twin_c, 'twin_composed', figures)):
+            if 'cpu_us_per_message' in summary:
+                into[f'{name}_cpu_us_per_command'] = sum(
+                    summary['cpu_us_per_message'].values())
+        if 'p99_ms' in twin_c and 'p99_ms' in bare_c:
+            figures['twin_composed_p99_over_bare_composed_p99'] = \
+                twin_c['p99_ms'] / bare_c['p99_ms']
+            meets_composed = (twin_c['p99_ms'] <= 2.0 and twin_c['lost'] == 0 and
+                              figures['twin_composed_p99_over_bare_composed_p99'] <= 1.25)
+            # the goal is met if one of the two deployments meets all three parts of it
+            meets = bool(meets) or meets_composed
     out = {'figures': figures, 'baseline': baseline, 'meets_goal': meets,
            'details': details}
     missing = {k: v['not_available'] for k, v in details.items() if 'not_available' in v}

@@ -1,7 +1,8 @@
 """The rclpy processes of the DDS rows of `cdpm-twin bench` (started by cdpm_twin.tools.bench).
 
     python -m cdpm_twin.tools.bench_relay source --topic T --rate 1000 --duration 5 --out F
-    python -m cdpm_twin.tools.bench_relay relay  --sub A --pub B [--executor events|single]
+    python -m cdpm_twin.tools.bench_relay relay  --sub A [A2 ...] --pub B [B2 ...]
+                                                  [--executor events|single]
     python -m cdpm_twin.tools.bench_relay sink   --topic T --out F [--executor events|single]
     python -m cdpm_twin.tools.bench_relay topics --rate 1000 --duration 5 --out F
 
@@ -12,7 +13,8 @@ source: publishes sensor_msgs/JointState 7-DOF pose commands (names x y z phi_x 
     rate x duration commands on an absolute schedule, waits until every reliable sample is
     acknowledged, writes {"sent": [stamp_ns, ...], "late_ns": [...]} to F and exits.
 relay: republishes every JointState of A unchanged on B (no computation): the bare baseline
-    of a node hop.
+    of a node hop. Several --sub / --pub pairs: one relay node per pair, all in this process
+    (one participant, one executor): the bare baseline of composed nodes (twin_container).
 sink: records (stamp_ns, receive_ns) of every message of T; prints `first` on stdout at the
     first message; writes {"received": [[stamp_ns, recv_ns], ...]} to F on SIGINT/SIGTERM.
 topics: for the recorder row: publishes every twin topic (its message type) at `rate` each,
@@ -69,13 +71,15 @@ def _init():
 
 
 def _spin(rclpy, node, kind: str, stop: _Stop) -> None:
+    """Spin `node` (or a list of nodes, in one executor) until a stop is requested."""
     if kind == 'events':
         from rclpy.experimental import EventsExecutor
         executor = EventsExecutor()
     else:
         from rclpy.executors import SingleThreadedExecutor
         executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    for each in (node if isinstance(node, list) else [node]):
+        executor.add_node(each)
     never = rclpy.Future()
     try:
         while not stop.requested and rclpy.ok():
@@ -152,13 +156,20 @@ def run_relay(args) -> int:
     stop = _Stop()
     rclpy = _init()
     from sensor_msgs.msg import JointState
-    node = rclpy.create_node(args.name)
-    pub = node.create_publisher(JointState, args.pub, _qos())
-    node.create_subscription(JointState, args.sub, pub.publish, _qos())
+    if len(args.sub) != len(args.pub):
+        print('relay: as many --sub as --pub topics', file=sys.stderr)
+        return 2
+    nodes = []
+    for k, (sub, pub) in enumerate(zip(args.sub, args.pub), 1):
+        node = rclpy.create_node(args.name if len(args.sub) == 1 else f'{args.name}_{k}')
+        publisher = node.create_publisher(JointState, pub, _qos())
+        node.create_subscription(JointState, sub, publisher.publish, _qos())
+        nodes.append(node)
     try:
-        _spin(rclpy, node, args.executor, stop)
+        _spin(rclpy, nodes, args.executor, stop)
     finally:
-        node.destroy_node()
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
@@ -294,8 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', required=True)
     p.set_defaults(func=run_source)
     p = sub.add_parser('relay')
-    p.add_argument('--sub', required=True)
-    p.add_argument('--pub', required=True)
+    p.add_argument('--sub', required=True, nargs='+')
+    p.add_argument('--pub', required=True, nargs='+')
     p.add_argument('--name', default='bench_relay')
     p.add_argument('--executor', choices=('events', 'single'), default='events')
     p.set_defaults(func=run_relay)
