@@ -214,6 +214,10 @@ def one_khz(twin, duration_s):
     for key in ('dropped_overload',):
         assert run['kinematics'].get(key, 0) == 0
     assert run['monitor'].get('unchecked_overload', 0) == 0
+    # nobody here subscribes to clearances or markers: neither is built (lazy outputs)
+    assert run['monitor'].get('clearances_not_subscribed') == sent, run['monitor']
+    assert run['monitor'].get('markers_not_subscribed', 0) >= 0.5 * duration_s / 0.1, \
+        run['monitor']
     assert_no_rejections(run)
     assert_bounded(run)
 

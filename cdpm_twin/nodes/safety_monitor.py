@@ -535,6 +535,11 @@ class SafetyMonitor(Node):
         if self._marker_period_s <= 0 or now - self._last_marker_time < self._marker_period_s:
             return
         self._last_marker_time = now
+        if self._marker_pub.get_subscription_count() == 0:
+            # nobody listens: building the markers takes ~0.7 ms (a stall of the command
+            # stream every marker_period_s); built again as soon as a subscriber is matched
+            self._counts['markers_not_subscribed'] += 1
+            return
         self._marker_pub.publish(safety_markers(self._manipulator, report.pose,
                                                 report.clearance_m, self._frame_id, stamp,
                                                 self._marker_worst_pairs))
@@ -627,7 +632,8 @@ class SafetyMonitor(Node):
              'received': self._pose_sub.received,
              'unchecked_overload': self._pose_sub.overload + self._pose_sub.lost,
              'lost_in_dds': self._pose_sub.lost,
-             'clearances_not_subscribed': self._counts['clearances_not_subscribed']}))
+             'clearances_not_subscribed': self._counts['clearances_not_subscribed'],
+             'markers_not_subscribed': self._counts['markers_not_subscribed']}))
         checks = self._counts['approved'] + self._counts['vetoed']
         out.append(status(
             'check latency', ok, 'check latency per command',
