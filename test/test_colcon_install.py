@@ -105,12 +105,14 @@ def test_each_node_starts_from_the_install(install, tmp_path, exe, node_name):
     assert proc.returncode in (0, -15, 143), output.decode(errors='replace')[-2000:]
 
 
-def test_bringup_starts_the_whole_suite_and_stops_it_cleanly(install, tmp_path):
+@pytest.mark.parametrize('composed', [False, True], ids=['separate', 'composed'])
+def test_bringup_starts_the_whole_suite_and_stops_it_cleanly(install, tmp_path, composed):
     import signal
 
     import rclpy
     _work, env = install
-    proc = subprocess.Popen([ros2_run_lookup(env, 'bringup'), '--bag-dir', str(tmp_path / 'bag')],
+    proc = subprocess.Popen([ros2_run_lookup(env, 'bringup'), '--bag-dir', str(tmp_path / 'bag')]
+                            + (['--composed'] if composed else []),
                             env=env, cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT)
     context = rclpy.Context()
@@ -131,5 +133,9 @@ def test_bringup_starts_the_whole_suite_and_stops_it_cleanly(install, tmp_path):
     text = output.decode(errors='replace')
     assert proc.returncode == 0, text[-3000:]
     assert 'bringup: stopped' in text
+    started = next(line for line in text.splitlines() if line.startswith('bringup: started'))
+    # composed: two processes (recorder, twin_container), else three
+    assert started.count('(pid ') == (2 if composed else 3), started
+    assert ('twin_container' in started) == composed, started
     # the recorder closed its bag: a metadata.yaml with the final counts
     assert (tmp_path / 'bag' / 'metadata.yaml').exists()

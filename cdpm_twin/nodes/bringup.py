@@ -1,11 +1,13 @@
 """Bring-up: start the whole twin (kinematics node, safety monitor, recorder) as separate
 processes, and stop it cleanly.
 
-  ros2 run cdpm_twin bringup [--params-dir DIR] [--bag-dir DIR] [--no-recorder]
+  ros2 run cdpm_twin bringup [--params-dir DIR] [--bag-dir DIR] [--no-recorder] [--composed]
 
 Each node runs in its own process (`python -m cdpm_twin.nodes.<node> --ros-args
 --params-file <params-dir>/<node>.yaml`), so a crash of one cannot take another down and the
-safety monitor stays the only gate. SIGINT/SIGTERM stop the children in reverse order (the
+safety monitor stays the only gate. With --composed the kinematics node and the monitor run
+in one twin_container process instead (both parameter files; less CPU per command, no fault
+isolation between the two: nodes/twin_container.py), the recorder still in its own. SIGINT/SIGTERM stop the children in reverse order (the
 recorder last, so that it closes its bag with everything the others published). The
 environment is inherited; ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
 """
@@ -22,6 +24,9 @@ import time
 from ..model.manipulator import package_share_path
 
 SUITE_NODES = ('recorder', 'safety_monitor', 'kinematics_node')   # start order
+COMPOSED_SUITE = ('recorder', 'twin_container')
+# the parameter files of a process: its own, or for the container both nodes' (in its order)
+PARAMETER_FILES = {'twin_container': ('safety_monitor', 'kinematics_node')}
 
 
 @dataclasses.dataclass
@@ -34,20 +39,22 @@ class NodeProcess:
         return self.process.poll() is None
 
 
-def node_command(node: str, params_file: str | None = None,
+def node_command(node: str, params_file=None,
                  extra_parameters: dict | None = None) -> list[str]:
-    """The command line that runs one of the package's nodes with the venv's python."""
+    """The command line that runs one of the package's nodes with the venv's python;
+    params_file: one path, or a list of them (twin_container takes both nodes' files)."""
     cmd = [sys.executable, '-m', f'cdpm_twin.nodes.{node}', '--ros-args']
-    if params_file:
-        cmd += ['--params-file', params_file]
+    for path in ([params_file] if isinstance(params_file, str) else params_file or []):
+        cmd += ['--params-file', path]
     for key, value in (extra_parameters or {}).items():
         cmd += ['-p', f'{key}:={value}']
     return cmd
 
 
-def start_node(node: str, params_file: str | None = None, extra_parameters: dict | None = None,
+def start_node(node: str, params_file=None, extra_parameters: dict | None = None,
                log_path: str | None = None, env: dict | None = None) -> NodeProcess:
-    """Start one node as a subprocess (stdout/stderr to log_path, or inherited)."""
+    """Start one node (or the twin_container) as a subprocess (stdout/stderr to log_path,
+    or inherited)."""
     environment = dict(os.environ if env is None else env)
     environment.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     repo_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -93,23 +100,28 @@ class Suite:
 
 def start_suite(params_dir: str | None = None, bag_dir: str | None = None,
                 record: bool = True, log_dir: str | None = None,
-                node_parameters: dict | None = None) -> Suite:
-    """Start recorder (optional), safety monitor and kinematics node.
+                node_parameters: dict | None = None, composed: bool = False) -> Suite:
+    """Start recorder (optional), safety monitor and kinematics node (composed: both in
+    one twin_container process).
 
     params_dir holds <node>.yaml for each node (default: the package's params/);
-    node_parameters maps a node name to extra `-p key:=value` overrides.
+    node_parameters maps a process's name to extra `-p key:=value` overrides (not for the
+    container: a `-p` there would set the key in both nodes).
     """
     params_dir = params_dir or package_share_path('params')
     node_parameters = dict(node_parameters or {})
+    if composed and 'twin_container' in node_parameters:
+        raise ValueError('node_parameters: twin_container takes parameter files only')
     if record and bag_dir:
         node_parameters.setdefault('recorder', {})['output_dir'] = bag_dir
     nodes = []
-    for node in SUITE_NODES:
+    for node in COMPOSED_SUITE if composed else SUITE_NODES:
         if node == 'recorder' and not record:
             continue
-        params = os.path.join(params_dir, f'{node}.yaml')
+        files = [os.path.join(params_dir, f'{name}.yaml')
+                 for name in PARAMETER_FILES.get(node, (node,))]
         log = os.path.join(log_dir, f'{node}.log') if log_dir else None
-        nodes.append(start_node(node, params if os.path.exists(params) else None,
+        nodes.append(start_node(node, [f for f in files if os.path.exists(f)],
                                 node_parameters.get(node), log))
     return Suite(nodes)
 
@@ -121,9 +133,12 @@ def main(argv=None) -> int:
     parser.add_argument('--params-dir', help='folder with <node>.yaml parameter files')
     parser.add_argument('--bag-dir', help='where the recorder writes its bag')
     parser.add_argument('--no-recorder', action='store_true')
+    parser.add_argument('--composed', action='store_true',
+                        help='kinematics node and safety monitor in one process')
     args = parser.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    suite = start_suite(args.params_dir, args.bag_dir, record=not args.no_recorder)
+    suite = start_suite(args.params_dir, args.bag_dir, record=not args.no_recorder,
+                        composed=args.composed)
     stopping = []
 
     def on_signal(signum, _frame):
