@@ -19,6 +19,7 @@ nodes is sampled with psutil during the run.
   when it arrived at the probe, is open (xfail, after every other check).
 No timing assertion beyond these liveness bounds.
 """
+import gc
 import os
 import time
 
@@ -145,11 +146,18 @@ class Twin:
 
 @pytest.fixture(scope='module')
 def twin(tmp_path_factory):
+    # The probe that times the /diagnostics arrivals is a thread of this pytest process,
+    # whose heap holds every earlier module's objects: its full collections stalled every
+    # thread for 50-600 ms (measured with gc.callbacks, 3 modules before this one). Frozen,
+    # those objects are out of the collector's way for this module, as in the nodes.
+    gc.collect()
+    gc.freeze()
     system = Twin(tmp_path_factory.mktemp('load'))
     try:
         yield system.start()
     finally:
         system.close()
+        gc.unfreeze()
 
 
 def commanded(run):
