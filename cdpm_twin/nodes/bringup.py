@@ -7,9 +7,10 @@ Each node runs in its own process (`python -m cdpm_twin.nodes.<node> --ros-args
 --params-file <params-dir>/<node>.yaml`), so a crash of one cannot take another down and the
 safety monitor stays the only gate. With --composed the kinematics node and the monitor run
 in one twin_container process instead (both parameter files; less CPU per command, no fault
-isolation between the two: nodes/twin_container.py), the recorder still in its own. SIGINT/SIGTERM stop the children in reverse order (the
-recorder last, so that it closes its bag with everything the others published). The
-environment is inherited; ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
+isolation between the two: nodes/twin_container.py), the recorder still in its own.
+SIGINT/SIGTERM stop the children in reverse order (the recorder last, so that it closes its
+bag with everything the others published). The environment is inherited;
+ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
 """
 from __future__ import annotations
 
