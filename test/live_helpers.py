@@ -44,10 +44,9 @@ def spawn_node(module: str, params_file, log_path: str, domain_id: int | None = 
                extra_args=()) -> subprocess.Popen:
     """Start cdpm_twin.nodes.<module> with a parameter file (or a list of them, e.g. for
     twin_container); output goes to log_path."""
+    from cdpm_twin.nodes.bringup import node_command
     log = open(log_path, 'w', encoding='utf-8')
-    files = [params_file] if isinstance(params_file, str) else list(params_file)
-    command = [sys.executable, '-m', f'cdpm_twin.nodes.{module}', '--ros-args',
-               *[arg for f in files for arg in ('--params-file', f)], *extra_args]
+    command = node_command(module, params_file) + list(extra_args)
     proc = subprocess.Popen(command, cwd=REPO_ROOT, env=node_env(domain_id), stdout=log,
                             stderr=subprocess.STDOUT)
     proc.log_path = log_path
