@@ -46,6 +46,17 @@ def test_quick_bench_reports_every_row(tmp_path):
         row4 = result['rows']['4']
         assert {'twin_p99_ms', 'twin_composed_p99_ms'} <= set(row4['figures']), row4
         assert {'bare_chain_p99_ms', 'bare_composed_p99_ms'} <= set(row4['baseline']), row4
+        # the cost of one publish, hot and 1 ms apart, alone and with a matched subscriber
+        cost = row4['details']['publish_cost']
+        for case, subscribers in (('no_subscriber', 0), ('remote_subscriber', 1)):
+            assert cost[case]['subscribers'] >= subscribers, cost
+            assert all(cost[case][f'{k}_median_us'] > 0 for k in ('back_to_back', 'paced'))
+    # the price of a square root and a division, and the float32-seeded Newton way round
+    # them, which must be as accurate as the double instruction (2 ulp) to be an option
+    arithmetic = result['rows']['2']['details']['square_root_and_division_costs']
+    assert all(v > 0 for v in arithmetic['ns_per_element'].values()), arithmetic
+    assert all(arithmetic['vectorised'].values()), arithmetic
+    assert all(e <= 4.5e-16 for e in arithmetic['max_relative_error'].values()), arithmetic
     for key in ('1', '2'):     # the model rows never depend on colleagues' modules
         assert 'not_available' not in result['rows'][key]
     assert '| 1 |' in done.stdout and '| 6 |' in done.stdout

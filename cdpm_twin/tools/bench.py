@@ -140,6 +140,8 @@ class Settings:
         self.chain_runs = 1 if quick else 3                  # bare / twin, alternating
         self.recorder_seconds = 2.0 if quick else 60.0
         self.workspace_resolution_m = 1.0 if quick else 0.5
+        self.publish_calls = 200 if quick else 2000          # per case of publish_cost
+        self.arithmetic_passes = 200 if quick else 2000
 
 
 # ---------------------------------------------------------------------------------------------
@@ -364,6 +366,8 @@ def row2(ctx) -> dict:
                                               numpy_batch),
         }, s.repeat)
         stages = _stage_costs(checker, poses[:min(len(poses), 20_000)], s.repeat)
+        from .bench_arithmetic import arithmetic_costs
+        arithmetic = arithmetic_costs(s.arithmetic_passes)
     import numba
     threads = numba.config.NUMBA_NUM_THREADS
     with numba_threads(threads):
@@ -399,6 +403,7 @@ def row2(ctx) -> dict:
                     'poses_redone_per_pose_by_simd_kernel': redone.get('count'),
                     'jacobi_sweeps': checker.sweeps,
                     'stage_costs': stages,
+                    'square_root_and_division_costs': arithmetic,
                     'safe_fraction_random_poses': safe_fraction, 'all_threads': threads,
                     'cpu_time_poses_per_s_median': {k: _median(v)
                                                     for k, v in cpu_rates.items()},
@@ -807,6 +812,43 @@ def latency_run(kind: str, seconds: float, executor: str = 'events',
     return latency_runs([LatencyScenario(kind, seconds, executor, rate_hz)])[0]
 
 
+def publish_cost(calls: int) -> dict:
+    """What building and publishing one approved-setpoint message costs (bench_relay
+    publish-cost), back to back and 1 ms apart, with no subscriber and with a sink process
+    subscribed: medians and p90 in us. The gap is what the 1 kHz stream leaves between
+    callbacks; a call after it runs on cold caches."""
+    out = {'calls': calls}
+    for case in ('no_subscriber', 'remote_subscriber'):
+        with tempfile.TemporaryDirectory(prefix='cdpm_bench_publish_') as workdir:
+            procs = Processes(workdir, _domain())
+            result = os.path.join(workdir, 'cost.json')
+            args = ['-m', 'cdpm_twin.tools.bench_relay', 'publish-cost', '--calls', str(calls),
+                    '--out', result]
+            try:
+                if case == 'remote_subscriber':
+                    sink = procs.start('sink', ['-m', 'cdpm_twin.tools.bench_relay', 'sink',
+                                                '--out', os.path.join(workdir, 'sink.json')])
+                    _wait_line(sink, 'ready', 30.0)
+                    args.append('--wait-subscriber')
+                cost = procs.start('publish_cost', args)
+                code = cost.wait(120 + calls * 0.01)
+            except subprocess.TimeoutExpired:
+                code = None
+            finally:
+                procs.stop_all()
+            if code != 0 or not os.path.exists(result):
+                out[case] = {'not_available': f'publish-cost exited {code}: '
+                                              f'{procs.log_tail("publish_cost")}'}
+                continue
+            with open(result, encoding='utf-8') as stream:
+                data = json.load(stream)
+            out[case] = {f'{k[:-3]}_{stat}_us': float(np.percentile(data[k], q))
+                         for k in ('back_to_back_us', 'paced_us')
+                         for stat, q in (('median', 50), ('p90', 90))}
+            out[case]['subscribers'] = data['subscribers']
+    return out
+
+
 def row4(ctx) -> dict:
     s = ctx['s']
     figures, details, baseline = {}, {}, {}
@@ -832,6 +874,7 @@ def row4(ctx) -> dict:
     have_twin = all(os.path.exists(n) for n in nodes)
     # bare and twin, separate and composed, alternate, so that a burst of load on the
     # machine hits all of them; medians
+    details['publish_cost'] = publish_cost(s.publish_calls)
     kinds = ('bare', 'twin', 'bare_composed', 'twin_composed') if have_twin else ('bare',)
     chain_runs = {kind: [] for kind in kinds}
     for _ in range(s.chain_runs):

@@ -19,6 +19,11 @@ sink: records (stamp_ns, receive_ns) of every message of T; prints `first` on st
     first message; writes {"received": [[stamp_ns, recv_ns], ...]} to F on SIGINT/SIGTERM.
 topics: for the recorder row: publishes every twin topic (its message type) at `rate` each,
     once every topic has a matched subscriber; writes {"sent": {topic: count}} to F.
+publish-cost: what building and publishing one approved-setpoint message (the monitor's
+    `messages.setpoint_message`, 9 actuators) costs in this process, back to back and with
+    `--gap` s between calls (the 1 kHz stream's gap, in which the other processes run on
+    the cores), each `--calls` times; with --wait-subscriber, first waits until a subscriber
+    (a sink process) is matched. Writes {"back_to_back_us": [...], "paced_us": [...]} to F.
 
 QoS everywhere: reliable, keep last 100, volatile (the twin's stream QoS). Executors:
 `events` is rclpy.experimental.EventsExecutor, spun in 0.2 s slices of
@@ -293,6 +298,43 @@ def run_topics(args) -> int:
     return 0
 
 
+def run_publish_cost(args) -> int:
+    rclpy = _init()
+    import numpy as np
+    from builtin_interfaces.msg import Time
+    from sensor_msgs.msg import JointState
+    from ..nodes.messages import setpoint_message
+    node = rclpy.create_node('bench_publish_cost')
+    pub = node.create_publisher(JointState, args.topic, _qos())
+    deadline = time.monotonic() + args.match_timeout
+    while args.wait_subscriber and pub.get_subscription_count() == 0:
+        if time.monotonic() > deadline:
+            print('publish-cost: no subscriber matched', file=sys.stderr)
+            return 1
+        time.sleep(0.05)
+    lengths = np.linspace(3.0, 7.0, 9)
+    stamp = Time(sec=1, nanosec=0)
+
+    def one_call() -> float:
+        start = time.perf_counter()
+        pub.publish(setpoint_message(stamp, 'world', lengths, lengths * 0.01, lengths * 100))
+        return (time.perf_counter() - start) * 1e6
+
+    for _ in range(100):   # warm-up: first calls build type support and caches
+        one_call()
+    back_to_back = [one_call() for _ in range(args.calls)]
+    paced = []
+    for _ in range(args.calls):
+        time.sleep(args.gap)
+        paced.append(one_call())
+    with open(args.out, 'w', encoding='utf-8') as stream:
+        json.dump({'back_to_back_us': back_to_back, 'paced_us': paced,
+                   'subscribers': pub.get_subscription_count()}, stream)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog='python -m cdpm_twin.tools.bench_relay',
                                      description=__doc__,
@@ -321,6 +363,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--match-timeout', type=float, default=30.0)
     p.add_argument('--out', required=True)
     p.set_defaults(func=run_topics)
+    p = sub.add_parser('publish-cost')
+    p.add_argument('--topic', default='approved_setpoints')
+    p.add_argument('--calls', type=int, default=2000)
+    p.add_argument('--gap', type=float, default=0.001)
+    p.add_argument('--wait-subscriber', action='store_true')
+    p.add_argument('--match-timeout', type=float, default=30.0)
+    p.add_argument('--out', required=True)
+    p.set_defaults(func=run_publish_cost)
     return parser
 
 
