@@ -13,14 +13,16 @@ across runs. Rows:
    `safe_batch`, against the plain per-pose loop of the same compiled check
    (`check_rows(kernel='per_pose')`), the fast single-pose check in a Python loop and the
    numpy batched check_poses; plus the cost of each stage of the SIMD kernel (ns and
-   cycles per pose). Goal >= 1,000,000 poses/s.
+   cycles per pose) and the price of a vectorised square root and division on this machine
+   (tools/bench_arithmetic.py), which bound it. Goal >= 1,000,000 poses/s.
 3. motion check of one 1 kHz step (no tunnelling): `motion.MotionChecker.check` along a
    1 kHz command stream, against the end-pose-only check. Goal <= 100 us and <= 5x.
 4. end to end over DDS, 1 kHz, reliable QoS: command published -> approved setpoint received
    by a separate subscriber process; p50 / p99 / max latency and lost messages, for the twin
    (kinematics_node -> safety_monitor) and a bare relay chain with the same hops
    (cdpm_twin.tools.bench_relay); plus one hop with SingleThreadedExecutor vs
-   EventsExecutor. Goals p99 <= 2 ms, 0 lost, twin p99 <= 1.25x bare. Nobody subscribes
+   EventsExecutor, and what one publish of an approved setpoint costs back to back and 1 ms
+   apart (`publish_cost`). Goals p99 <= 2 ms, 0 lost, twin p99 <= 1.25x bare. Nobody subscribes
    to the twin's lazy outputs (candidate_setpoints, clearances) there, as in the bare chain;
    the full run adds the twin at 100 Hz and the twin with the recorder subscribed to every
    topic (`twin_recorded_*`: the lazy outputs built, a fourth process on the cores).
