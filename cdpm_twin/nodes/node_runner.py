@@ -1,8 +1,9 @@
 """Running the twin's nodes as a process: rclpy.init, build, spin, shut down.
 
 Shared by kinematics_node, safety_monitor and twin_container (both nodes in one process) so
-that all start, fail and stop alike: exit code 0 on a normal shutdown (SIGINT/SIGTERM), 2 when
-start-up fails, with one line on stderr that names the parameter and no traceback.
+that all start, fail and stop alike: exit code 0 on a normal shutdown (SIGINT/SIGTERM, also
+while the nodes are still being built), 2 when start-up fails, with one line on stderr that
+names the parameter and no traceback.
 """
 from __future__ import annotations
 
@@ -40,6 +41,19 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
         return 2
+    except BaseException as error:
+        # SIGINT/SIGTERM while the nodes were being built: rclpy's signal handler shut the
+        # context down under them (create_publisher: 'context is invalid'). A normal stop,
+        # as it would be a moment later in spin; anything else is a bug and propagates.
+        stopped = (isinstance(error, (KeyboardInterrupt, ExternalShutdownException))
+                   or not rclpy.ok())
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        if not stopped:
+            raise
+        print(f'[{name}] stopped during start-up', file=sys.stderr)
+        return 0
     # Everything built so far (modules, numba dispatchers, the model) lives as long as the
     # process: out of the collector's way, so that a full collection scans only what the
     # callbacks allocate (a collection over all of it stalled a callback for ~5 ms).
