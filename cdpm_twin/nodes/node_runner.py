@@ -12,10 +12,21 @@ import sys
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
 
 class StartupError(Exception):
     """A parameter that stops start-up; the message names the key."""
+
+
+def _try_shutdown() -> None:
+    """rclpy.try_shutdown, where rclpy's signal thread may be shutting the context down at
+    the same moment: rcl then says 'already called', and nothing is left to do."""
+    try:
+        rclpy.try_shutdown()
+    except _rclpy.RCLError:
+        if rclpy.ok():
+            raise
 
 
 def spin_node(node_class, name: str, args=None) -> int:
@@ -39,7 +50,7 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
         print(f'[{name}] start-up failed: {error}', file=sys.stderr)
         for node in nodes:
             node.destroy_node()
-        rclpy.try_shutdown()
+        _try_shutdown()
         return 2
     except BaseException as error:
         # SIGINT/SIGTERM while the nodes were being built: rclpy's signal handler shut the
@@ -49,31 +60,33 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
                    or not rclpy.ok())
         for node in nodes:
             node.destroy_node()
-        rclpy.try_shutdown()
+        _try_shutdown()
         if not stopped:
             raise
         print(f'[{name}] stopped during start-up', file=sys.stderr)
         return 0
-    # Everything built so far (modules, numba dispatchers, the model) lives as long as the
-    # process: out of the collector's way, so that a full collection scans only what the
-    # callbacks allocate (a collection over all of it stalled a callback for ~5 ms).
-    gc.collect()
-    gc.freeze()
     from rclpy.experimental import EventsExecutor
-    executor = EventsExecutor()
-    for node in nodes:
-        executor.add_node(node)
-    # The EventsExecutor of rclpy 7.1.6 never runs a callback in spin() or in a wait without
-    # timeout (it busy-loops); waits with a timeout work, so spin in slices of 1 s.
-    never = rclpy.Future()
+    executor = None
     try:
+        # Everything built so far (modules, numba dispatchers, the model) lives as long as the
+        # process: out of the collector's way, so that a full collection scans only what the
+        # callbacks allocate (a collection over all of it stalled a callback for ~5 ms).
+        gc.collect()
+        gc.freeze()
+        executor = EventsExecutor()
+        for node in nodes:
+            executor.add_node(node)
+        # The EventsExecutor of rclpy 7.1.6 never runs a callback in spin() or in a wait
+        # without timeout (it busy-loops); waits with a timeout work, so spin in 1 s slices.
+        never = rclpy.Future()
         while rclpy.ok():
             executor.spin_until_future_complete(never, timeout_sec=1.0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown()
+        if executor is not None:
+            executor.shutdown()
         for node in reversed(nodes):
             node.destroy_node()
-        rclpy.try_shutdown()
+        _try_shutdown()
     return 0
