@@ -245,7 +245,12 @@ class KinematicsNode(Node):
                   'candidates_not_subscribed': self._candidates_skipped,
                   'last_drop_reason': self._last_drop_reason,
                   'default_stroke_m': self.get_parameter('default_stroke_m').value,
-                  'last_stroke_m': '' if self._last_stroke_m is None else self._last_stroke_m}
+                  'last_stroke_m': '' if self._last_stroke_m is None else self._last_stroke_m,
+                  # matched subscriptions (the monitor, recorders): a pose published before
+                  # the monitor is matched never reaches it, so a starter waits for these
+                  'pose_to_check_subscribers': self._pose_pub.get_subscription_count(),
+                  'candidate_setpoints_subscribers':
+                      self._candidate_pub.get_subscription_count()}
         status = DiagnosticStatus(
             level=level, name=STATUS_NAME, hardware_id=self._manipulator.name,
             message='dropping malformed commands' if recent else 'forwarding commands',

@@ -32,6 +32,7 @@ from ..model.trajectory import THESIS_TRAJECTORY_NAMES  # noqa: E402
 
 STAMP_KEY = 'stamp'   # the verdict's KeyValue with the command stamp 'sec.nanosec'
 MONITOR_OUTPUTS_STATUS = 'cdpm_twin/safety_monitor: outputs'   # msg_docs/topics.md
+KINEMATICS_STATUS = 'cdpm_twin/kinematics_node: commands'        # msg_docs/topics.md
 
 
 def stamp_ns(stamp) -> int:
@@ -97,6 +98,7 @@ class Listener:
         self.lock = threading.Lock()
         self.verdicts, self.approved, self.clearances = {}, {}, {}
         self.monitor_outputs: dict[str, int] | None = None   # the monitor's 'outputs' status
+        self.pose_to_check_subscribers: int | None = None    # from the kinematics node's status
         self.node.create_subscription(DiagnosticStatus, 'verdict', self._on_verdict, qos)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       QoSProfile(depth=100,
@@ -128,6 +130,14 @@ class Listener:
 
     def _on_diagnostics(self, msg):
         for status in msg.status:
+            if status.name == KINEMATICS_STATUS:
+                values = {kv.key: kv.value for kv in status.values}
+                try:
+                    matched = int(values['pose_to_check_subscribers'])
+                except (KeyError, ValueError):
+                    continue
+                with self.lock:
+                    self.pose_to_check_subscribers = matched
             if status.name == MONITOR_OUTPUTS_STATUS:
                 try:
                     counts = {kv.key: int(kv.value) for kv in status.values}
@@ -165,6 +175,24 @@ def wait_for_matched_outputs(listener: Listener, topics: tuple[str, ...],
     return False
 
 
+def wait_for_matched_pose_to_check(listener: Listener, timeout_s: float = 10.0) -> bool:
+    """Wait until the (freshly started) kinematics node reports its pose_to_check publisher
+    matched with every pose_to_check subscription in the graph (the monitor's, the
+    recorder's): a pose it forwards before that never reaches the monitor, and the command
+    would get no verdict. False (and a line on stdout) after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    matched = None
+    while time.monotonic() < deadline:
+        with listener.lock:
+            matched = listener.pose_to_check_subscribers
+        if matched is not None and matched >= listener.node.count_subscribers('pose_to_check'):
+            return True
+        time.sleep(0.05)
+    print(f'main job: the kinematics node did not report every pose_to_check subscriber as '
+          f'matched within {timeout_s} s (last report {matched}); going on')
+    return False
+
+
 def wait_for_graph(node, subscriptions: dict[str, int], timeout_s: float = 30.0) -> None:
     """Wait until each topic has at least the given number of subscriptions."""
     deadline = time.monotonic() + timeout_s
@@ -186,7 +214,8 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
     logs = os.path.join(out_dir, 'logs')
     os.makedirs(logs, exist_ok=True)
     with listener.lock:
-        listener.monitor_outputs = None        # the previous trajectory's monitor's
+        listener.monitor_outputs = None        # the previous trajectory's nodes'
+        listener.pose_to_check_subscribers = None
     monitor = start_node('safety_monitor', os.path.join(params, 'safety_monitor.yaml'),
                          log_path=os.path.join(logs, f'safety_monitor_{name}.log'))
     kinematics = start_node('kinematics_node', os.path.join(params, 'kinematics_node.yaml'),
@@ -201,6 +230,7 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
         while listener.node.count_publishers('verdict') < 1 and time.monotonic() < deadline:
             time.sleep(0.05)
         wait_for_matched_outputs(listener, ('approved_setpoints', 'verdict', 'clearances'))
+        wait_for_matched_pose_to_check(listener)
         time.sleep(0.5)   # let the latched start-up verdict (if any) arrive before counting
         listener.reset()
         steps = command_steps(bag_path)
