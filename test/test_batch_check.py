@@ -1,6 +1,10 @@
 """The across-poses SIMD kernel (cdpm_twin.model.batch_check) against the numpy reference
 check_poses (every figure to 1e-12, identical verdict bits) and against the per-pose fast
-kernel; odd batch sizes, the per-pose redo path, bad input."""
+kernel; odd batch sizes, the per-pose redo path, bad input.
+
+The tests marked `simd` need the whole kernel, which compiles for minutes on its first use:
+`bash .ci/test.sh -m simd` runs them (CI does, after the default run); the others check its
+parts (sorting network, segment distance, sincos, generated code) and the default path."""
 import itertools
 
 import numpy as np
@@ -52,6 +56,7 @@ def test_sorting_network_sorts():
         assert v == sorted(bits)
 
 
+@pytest.mark.simd
 @pytest.mark.parametrize('thresholds', [
     SafetyThresholds(),
     SafetyThresholds(clearance_min_m=0.05, sigma_min_threshold=0.7,
@@ -64,6 +69,7 @@ def test_simd_agrees_with_check_poses(manipulator, poses, thresholds):
     assert np.all(figures['force_closure_rank'] == 6)
 
 
+@pytest.mark.simd
 def test_simd_equals_per_pose_kernel(manipulator, poses):
     checker = FastChecker(manipulator)
     simd = checker.check_rows(poses, kernel='simd')
@@ -75,10 +81,11 @@ def test_simd_equals_per_pose_kernel(manipulator, poses):
     checker.check_rows(poses[:4000], kernel='simd')
     assert checker.last_redo_count <= 40
     assert redone >= checker.last_redo_count
-    # 'auto' takes the SIMD kernel for batches
-    assert np.array_equal(checker.check_rows(poses), simd, equal_nan=True)
+    # 'auto' is the per-pose kernel: the SIMD kernel is optional (minutes of compile)
+    assert np.array_equal(checker.check_rows(poses), per_pose, equal_nan=True)
 
 
+@pytest.mark.simd
 @pytest.mark.parametrize('size', [1, 7, 9, 16, 17, 257])
 def test_batch_sizes_not_a_multiple_of_the_block(manipulator, poses, size):
     checker = FastChecker(manipulator)
@@ -89,6 +96,7 @@ def test_batch_sizes_not_a_multiple_of_the_block(manipulator, poses, size):
     rows_close(part, checker.check_rows(poses[3:3 + size], kernel='per_pose'))
 
 
+@pytest.mark.simd
 def test_unconverged_jacobi_is_redone(manipulator, poses):
     """With at most one Jacobi sweep nearly every pose fails the convergence proof and is
     redone by the per-pose kernel: the figures stay right."""
@@ -100,6 +108,7 @@ def test_unconverged_jacobi_is_redone(manipulator, poses):
     rows_close(rows, checker.check_rows(poses[:500], kernel='per_pose'))
 
 
+@pytest.mark.simd
 def test_rigid_robot():
     manip, poses = rigid_robot_poses(2000)
     checker = FastChecker(manip)
@@ -110,6 +119,7 @@ def test_rigid_robot():
                checker.check_rows(poses, kernel='per_pose'))
 
 
+@pytest.mark.simd
 def test_external_wrench(manipulator, poses):
     wrench = np.array([30.0, -20.0, -150.0, 10.0, -5.0, 2.0])
     checker = FastChecker(manipulator, external_wrench=wrench)
@@ -118,17 +128,25 @@ def test_external_wrench(manipulator, poses):
                   external_wrench=np.broadcast_to(wrench, (len(sample), 6)))
 
 
-def test_non_finite_pose_names_the_first(manipulator, poses):
+@pytest.mark.parametrize('kernel', [pytest.param('simd', marks=pytest.mark.simd),
+                                    'per_pose'])
+def test_non_finite_pose_names_the_first(manipulator, poses, kernel):
     checker = FastChecker(manipulator)
     bad = poses[:100].copy()
     bad[37, 2] = np.nan
     bad[60, 5] = np.inf
     with pytest.raises(ValueError, match='first at pose 37'):
-        checker.check_rows(bad, kernel='simd')
+        checker.check_rows(bad, kernel=kernel)
     with pytest.raises(ValueError, match=r'37'):       # as_pose_batch's own message
         checker.check_batch(bad)
+
+
+def test_unknown_kernel_is_refused(manipulator, poses):
+    checker = FastChecker(manipulator)
     with pytest.raises(ValueError, match='kernel'):
         checker.check_rows(poses[:3], kernel='gpu')
+    with pytest.raises(ValueError, match='kernel'):
+        checker.safe_batch(poses[:3], kernel='gpu')
 
 
 def test_tolerance_sanity():
@@ -203,17 +221,18 @@ def test_sincos_within_one_ulp_of_libm():
     assert np.max(np.abs(out[:, :2] - out[:, 2:])) <= 2.3e-16
 
 
-def test_out_buffer(manipulator, poses):
-    """check_rows(out=...) fills and returns the caller's buffer (both kernels); a buffer
+@pytest.mark.parametrize('kernel', [pytest.param('simd', marks=pytest.mark.simd),
+                                    'per_pose'])
+def test_out_buffer(manipulator, poses, kernel):
+    """check_rows(out=...) fills and returns the caller's buffer (each kernel); a buffer
     of the wrong shape, dtype, layout, read-only or overlapping the poses: ValueError."""
     checker = FastChecker(manipulator)
     sample = np.ascontiguousarray(poses[:100])
     w = checker.width
-    for kernel in ('simd', 'per_pose'):
-        want = checker.check_rows(sample, kernel=kernel)
-        out = np.full((len(sample), w), np.nan)
-        assert checker.check_rows(sample, kernel=kernel, out=out) is out
-        assert np.array_equal(out, want, equal_nan=True)
+    want = checker.check_rows(sample, kernel=kernel)
+    out = np.full((len(sample), w), np.nan)
+    assert checker.check_rows(sample, kernel=kernel, out=out) is out
+    assert np.array_equal(out, want, equal_nan=True)
     read_only = np.empty((100, w))
     read_only.flags.writeable = False
     shared = np.empty(100 * w + 700)

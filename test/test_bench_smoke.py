@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from cdpm_twin.tools import bench
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -15,17 +17,33 @@ def _numeric(value):
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
-def test_quick_bench_reports_every_row(tmp_path):
+def _run_bench(tmp_path, *args):
     out = tmp_path / 'bench.json'
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join(p for p in (REPO_ROOT, env.get('PYTHONPATH')) if p)
     # The timeout only guards against a hang: --quick takes about a minute here (plus the
-    # numba compile on a cold cache).
+    # numba compile on a cold cache: minutes for the SIMD kernel).
     done = subprocess.run([sys.executable, '-m', 'cdpm_twin.tools.bench', '--quick', '--json',
-                           str(out)], cwd=str(tmp_path), env=env, capture_output=True,
-                          text=True, timeout=900)
+                           str(out), *args], cwd=str(tmp_path), env=env, capture_output=True,
+                          text=True, timeout=1800)
     assert done.returncode == 0, done.stderr[-3000:]
-    result = json.loads(out.read_text())
+    return done, json.loads(out.read_text())
+
+
+@pytest.mark.simd
+def test_quick_bench_simd_rows(tmp_path):
+    """Rows 2 and 6 with the optional SIMD batch kernel: its figures and stage costs."""
+    _done, result = _run_bench(tmp_path, '--rows', '2,6')
+    row2 = result['rows']['2']
+    assert 'not_available' not in row2, row2
+    assert _numeric(row2['figures']['fast_batch_poses_per_s'])
+    assert all(v > 0 for v in row2['details']['stage_costs']['ns_per_pose'].values())
+    assert result['rows']['6']['details']['kernel'] == 'simd'
+
+
+def test_quick_bench_reports_every_row(tmp_path):
+    done, result = _run_bench(tmp_path, '--no-simd')
+    assert result['rows']['2']['partly_not_available'], result['rows']['2']
     machine = result['machine']
     for key in ('cpu_model', 'logical_cpus', 'python', 'numpy', 'numba',
                 'openblas_coretype_set'):

@@ -1,5 +1,11 @@
 """`colcon build` installs every executable where `ros2 run` looks, and each one starts.
 
+The install in its new prefix shares the numba cache that the set-up filled for the source
+tree (`model.numba_cache` keys it on the sources, not on their path): the monitor started from
+it reports ready and approves a command within seconds; the times are printed (a benchmark
+figure, not asserted). With an empty cache the monitor comes up at once, says on /diagnostics
+and in its verdicts that it is compiling, approves nothing meanwhile, then approves.
+
 ros2cli is not on PyPI, so the test makes ros2 run's own lookup: ament_index_python's
 get_package_prefix('cdpm_twin') on an AMENT_PREFIX_PATH that holds the colcon install, then
 <prefix>/lib/cdpm_twin/<executable>.
@@ -37,10 +43,7 @@ def install(tmp_path_factory):
         capture_output=True, timeout=60, check=True).stdout
     env = dict(item.split('=', 1) for item in dump.decode().split('\0') if '=' in item)
     assert str(work / 'install') in env.get('AMENT_PREFIX_PATH', '')
-    # the installed copy has a numba cache of its own: fill it once, as the set-up scripts do
-    # (the nodes' kernels: the batch kernels take minutes and no executable here needs them)
-    subprocess.run([sys.executable, '-m', 'cdpm_twin.tools.warm_up', '--nodes'], env=env,
-                   cwd=work, check=True, timeout=300, capture_output=True)
+    # no warm-up of its own: the install shares the set-up's numba cache (keyed on sources)
     return work, env
 
 
@@ -139,3 +142,165 @@ def test_bringup_starts_the_whole_suite_and_stops_it_cleanly(install, tmp_path, 
     assert ('twin_container' in started) == composed, started
     # the recorder closed its bag: a metadata.yaml with the final counts
     assert (tmp_path / 'bag' / 'metadata.yaml').exists()
+
+
+def _installed_digest(env, cwd, module):
+    code = (f'from cdpm_twin.model import {module}, numba_cache\n'
+            f'print({module}.__file__, numba_cache.source_digest({module}.__file__))')
+    return subprocess.run([sys.executable, '-c', code], env=env, cwd=cwd, capture_output=True,
+                          text=True, check=True, timeout=60).stdout.split()
+
+
+def test_install_shares_the_source_trees_kernel_cache(install):
+    from cdpm_twin.model import fast_check, motion, numba_cache
+    work, env = install
+    for module in (fast_check, motion):
+        path, digest = _installed_digest(env, work, module.__name__.rsplit('.', 1)[1])
+        assert path.startswith(str(work / 'install')), path
+        assert digest == numba_cache.source_digest(module.__file__)
+
+
+class _MonitorProbe:
+    """A probe node in the test process: sends pose_to_check, records the monitor's
+    /diagnostics 'kernels' statuses, verdicts and approved setpoints (monotonic times)."""
+
+    def __init__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+
+        from cdpm_twin.nodes.safety_monitor import DIAGNOSTICS_QOS, STREAM_QOS, VERDICT_QOS
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('readiness_probe', context=self.context)
+        self.kernel_statuses, self.verdicts, self.approved = [], [], []
+        self.pub = self.node.create_publisher(JointState, 'pose_to_check', STREAM_QOS)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
+                                      DIAGNOSTICS_QOS)
+        self.node.create_subscription(DiagnosticStatus, 'verdict',
+                                      lambda m: self.verdicts.append((time.monotonic(), m)),
+                                      VERDICT_QOS)
+        self.node.create_subscription(JointState, 'approved_setpoints',
+                                      lambda m: self.approved.append((time.monotonic(), m)),
+                                      STREAM_QOS)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.sent = 0
+
+    def _on_diagnostics(self, array):
+        for status in array.status:
+            if status.name.endswith('safety_monitor: kernels'):
+                values = {kv.key: kv.value for kv in status.values}
+                self.kernel_statuses.append((time.monotonic(), values['state'], status))
+
+    def spin_until(self, predicate, timeout, proc, what):
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            assert proc.poll() is None, f'the monitor exited ({proc.returncode}) before {what}'
+            assert time.monotonic() < deadline, f'timed out after {timeout} s: {what}'
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def send(self, pose=(5.0, 5.0, 5.0, 0.0, 0.0, 0.0, 3.0)):
+        from sensor_msgs.msg import JointState
+
+        from cdpm_twin.model.pose import POSE_NAMES
+        self.sent += 1
+        msg = JointState(name=list(POSE_NAMES), position=list(pose))
+        msg.header.frame_id = 'world'
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 1000 + self.sent, 0
+        self.pub.publish(msg)
+        return f'{1000 + self.sent}.000000000'
+
+    def verdict(self, stamp):
+        for _t, v in self.verdicts:
+            values = {kv.key: kv.value for kv in v.values}
+            if values.get('stamp') == stamp:
+                return v, values
+        return None
+
+    def close(self):
+        import rclpy
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _start_monitor(env, tmp_path, extra_env=None):
+    full = dict(env, **(extra_env or {}))
+    log = open(tmp_path / 'monitor.log', 'w')
+    started = time.monotonic()
+    proc = subprocess.Popen([ros2_run_lookup(env, 'safety_monitor')], env=full, cwd=tmp_path,
+                            stdout=log, stderr=subprocess.STDOUT)
+    log.close()
+    return proc, started
+
+
+def _stop(proc, tmp_path):
+    proc.terminate()
+    try:
+        proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    return (tmp_path / 'monitor.log').read_text(errors='replace')
+
+
+@pytest.mark.ros
+def test_monitor_from_a_new_prefix_is_ready_and_approves(install, tmp_path):
+    _work, env = install
+    probe = _MonitorProbe()
+    proc, started = _start_monitor(env, tmp_path)
+    try:
+        probe.spin_until(lambda: probe.kernel_statuses, 60, proc, 'a kernels status')
+        first_status_s = probe.kernel_statuses[0][0] - started
+        assert probe.kernel_statuses[0][1] == 'ready', probe.kernel_statuses[0][2]
+        probe.spin_until(lambda: probe.pub.get_subscription_count() >= 1, 30, proc,
+                         'the monitor subscribing to pose_to_check')
+        stamp = probe.send()
+        probe.spin_until(lambda: probe.verdict(stamp), 10, proc, 'the verdict')
+        verdict, values = probe.verdict(stamp)
+        assert verdict.message == 'approved', (verdict.message, values)
+        probe.spin_until(lambda: probe.approved, 10, proc, 'approved_setpoints')
+        first_approval_s = probe.approved[0][0] - started
+    finally:
+        probe.close()
+        log = _stop(proc, tmp_path)
+    assert 'loaded from the cache' in log, log[-2000:]
+    print(f'\nsafety_monitor from a new install prefix: first status {first_status_s:.2f} s, '
+          f'first approval {first_approval_s:.2f} s after start')
+
+
+@pytest.mark.ros
+def test_monitor_with_a_cold_cache_says_it_compiles_and_approves_nothing(install, tmp_path):
+    _work, env = install
+    probe = _MonitorProbe()
+    proc, started = _start_monitor(env, tmp_path,
+                                   {'CDPM_TWIN_CACHE_DIR': str(tmp_path / 'empty_cache')})
+    try:
+        probe.spin_until(lambda: probe.kernel_statuses, 60, proc, 'a kernels status')
+        first_status_s = probe.kernel_statuses[0][0] - started
+        _t, state, status = probe.kernel_statuses[0]
+        assert state == 'compiling' and 'compiling numba kernels' in status.message, status
+        probe.spin_until(lambda: probe.pub.get_subscription_count() >= 1, 30, proc,
+                         'the monitor subscribing to pose_to_check')
+        early = probe.send()
+        probe.spin_until(lambda: probe.verdict(early), 30, proc, 'the verdict while compiling')
+        verdict, values = probe.verdict(early)
+        # the compile takes tens of seconds: the command came while it ran
+        assert values.get('criteria') == 'not_ready', values
+        assert verdict.message.startswith('veto: compiling numba kernels'), verdict.message
+        assert not probe.approved
+        probe.spin_until(lambda: probe.kernel_statuses[-1][1] != 'compiling', 600, proc,
+                         'the end of the compile')
+        assert probe.kernel_statuses[-1][1] == 'ready', probe.kernel_statuses[-1][2]
+        ready_s = probe.kernel_statuses[-1][0] - started
+        stamp = probe.send()
+        probe.spin_until(lambda: probe.verdict(stamp), 10, proc, 'the verdict when ready')
+        assert probe.verdict(stamp)[0].message == 'approved'
+    finally:
+        probe.close()
+        log = _stop(proc, tmp_path)
+    assert 'compiling numba kernels' in log and 'compiled in' in log, log[-2000:]
+    print(f'\nsafety_monitor with an empty kernel cache: first status {first_status_s:.2f} s, '
+          f'ready (compiled) {ready_s:.1f} s after start')

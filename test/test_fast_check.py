@@ -114,10 +114,8 @@ def test_batch_agrees_with_check_poses(manipulator, poses, thresholds):
 
 def test_single_pose_equals_batch_row(manipulator, poses):
     checker = FastChecker(manipulator)
-    # bit for bit with the per-pose loop; the SIMD batch kernel agrees to ~1e-15
+    # bit for bit with the per-pose loop (the SIMD kernel: test_batch_check.py)
     rows = checker.check_rows(poses[::50], kernel='per_pose')
-    close(checker.check_rows(poses[::50], kernel='simd')[:, fast_check.O_CLEAR:],
-          rows[:, fast_check.O_CLEAR:])
     for pose, row in zip(poses[::50], rows):
         result = checker.check(pose)
         assert np.array_equal(result.row, row, equal_nan=True)

@@ -46,18 +46,14 @@ verdict bit but wrench_infeasible is exact; `check`/`check_batch` take tensions,
 feasibility of such poses from `check_poses` (flag `reference_fallback`). m != 8 raises
 ValueError.
 
-Batches: `check_rows`/`check_batch`/`safe_batch` of SIMD_MIN_POSES (32) poses or more run
-the kernel of `batch_check`, vectorised ACROSS poses (blocks of 16 poses, branch-free, same
-figures to ~1e-15; a pose it cannot prove equal is recomputed here per pose, ~1 in 20,000
-random poses): ~4x the per-pose loop on one core. `check_rows(poses, kernel='per_pose')`
-keeps the plain per-pose loop.
-
-Threads: the batch kernels use numba's prange over chunks of 256 poses; the one-core figure
-is measured with `numba.set_num_threads(1)` (`cdpm_twin.tools.bench`). The compiled
-functions are cached on disk (numba cache=True: next to this file when writable, else numba's
-per-user cache directory); a cold compile takes ~20-40 s for this file's kernels and ~75-100
-s more for the SIMD batch kernel (again as much for its parallel variant, compiled on first
-use with more than one thread); a cached load < 1 s.
+Batches: `check_rows`/`check_batch`/`safe_batch` run the per-pose kernel in a loop (numba's
+prange over chunks of 256 poses when numba has more than one thread). `kernel='simd'` runs
+the optional kernel of `batch_check` instead, vectorised ACROSS poses (blocks of 16 poses,
+branch-free, same figures to ~1e-15; a pose it cannot prove equal is recomputed here per
+pose, ~1 in 20,000 random poses): ~4x the per-pose loop on one core, for minutes of compile
+on its first use on a machine. The compiled functions are cached on disk, keyed on their
+sources (`numba_cache`); a cold compile of this file's kernels takes ~20-40 s, a cached
+load < 1 s.
 """
 from __future__ import annotations
 
@@ -69,6 +65,7 @@ import numpy as np
 
 from .collision import collision_model
 from .manipulator import Manipulator
+from .numba_cache import compile_notice
 from .pose import as_pose_batch
 from .safety import CRITERIA, SafetyThresholds
 
@@ -1184,18 +1181,17 @@ class FastChecker:
         return out
 
     # -- batches ----------------------------------------------------------------------------
-    # batches of at least this many poses go through the across-poses SIMD kernel
-    SIMD_MIN_POSES = 32
-
     def check_rows(self, poses, kernel: str = 'auto', out: np.ndarray | None = None
                    ) -> np.ndarray:
         """Packed rows (P, width) of poses (P, 7), reference fallback applied.
 
-        kernel: 'simd' (`batch_check`: blocks of poses, vectorised across poses; the rare
-        pose it cannot prove equal to the per-pose result is recomputed per pose),
-        'per_pose' (the per-pose kernel in a loop), or 'auto' (simd from SIMD_MIN_POSES
-        poses on). The figures agree to ~1e-15, not bit for bit. `last_redo_count`: poses
-        the SIMD kernel handed to the per-pose kernel in the last call.
+        kernel: 'per_pose' (the per-pose kernel in a loop; threaded for large batches when
+        numba has more than one thread) or 'auto' (the same), or 'simd' (`batch_check`:
+        blocks of poses, vectorised across poses, one thread, ~4x the per-pose loop; the
+        rare pose it cannot prove equal to the per-pose result is recomputed per pose). The
+        SIMD kernel is optional: its first use on a machine compiles it for minutes (said on
+        stderr, `numba_cache.compile_notice`). The figures agree to ~1e-15, not bit for bit.
+        `last_redo_count`: poses the SIMD kernel handed to the per-pose kernel.
 
         out: optional (P, width) float64 C-contiguous writeable array, not overlapping
         poses, that receives the rows (and is returned); a reused buffer spares a batch
@@ -1222,14 +1218,13 @@ class FastChecker:
             rows = out
         args = (poses, self._geo, self._segs, self._pairs, self._rsum, rows)
         self.last_redo_count = 0
-        if kernel == 'simd' or (kernel == 'auto' and count >= self.SIMD_MIN_POSES):
+        if kernel == 'simd':
             from . import batch_check
             redo = np.zeros(count, dtype=np.uint8)
-            if _serial(count):
+            with compile_notice(batch_check.check_rows_simd, batch_check.__file__,
+                                'the SIMD batch kernel', batch_check.EXPECTED_COMPILE):
                 bad, _n = batch_check.check_rows_simd(*args, redo, self.sweeps,
                                                      batch_check.STAGE_OUTPUT)
-            else:
-                bad, _n = batch_check.check_rows_simd_parallel(*args, redo, self.sweeps)
             if bad < 0:
                 again = np.flatnonzero(redo)
                 self.last_redo_count = int(again.size)
@@ -1280,15 +1275,17 @@ class FastChecker:
         out['safe'] = bits == 0
         return out
 
-    def safe_batch(self, poses) -> np.ndarray:
-        """(...) bool: safe poses. Below SIMD_MIN_POSES poses the verdict only, per pose
-        (stops at the first failed criterion); from there on the SIMD full check (faster)."""
+    def safe_batch(self, poses, kernel: str = 'auto') -> np.ndarray:
+        """(...) bool: safe poses. kernel 'auto'/'per_pose': the verdict only, per pose
+        (stops at the first failed criterion); 'simd': the full SIMD check (faster on large
+        batches, see `check_rows`)."""
         poses = as_pose_batch(poses)
         batch = poses.shape[:-1]
         flat = np.ascontiguousarray(poses.reshape(-1, 7))
-        if flat.shape[0] >= self.SIMD_MIN_POSES:
-            # the full SIMD check of a batch costs less than the per-pose early-out verdict
-            return (self.check_rows(flat)[:, O_BITS] == 0).reshape(batch)
+        if kernel == 'simd':
+            return (self.check_rows(flat, kernel='simd')[:, O_BITS] == 0).reshape(batch)
+        if kernel not in ('auto', 'per_pose'):
+            raise ValueError(f"kernel: 'auto', 'simd' or 'per_pose', got {kernel!r}")
         out = np.empty(flat.shape[0], dtype=np.int8)
         kernel = safe_many if _serial(flat.shape[0]) else safe_many_parallel
         kernel(flat, self._geo, self._segs, self._pairs, self._rsum, out)
@@ -1326,9 +1323,10 @@ class FastChecker:
         rows[:, O_BITS] = bits
 
 
-def warm_up(manipulator: Manipulator | None = None, parallel: bool = False) -> float:
-    """Compile (or load from the cache) every kernel (with parallel, also the threaded batch
-    kernels); returns the seconds it took."""
+def warm_up(manipulator: Manipulator | None = None, parallel: bool = False,
+            simd: bool = False) -> float:
+    """Compile (or load from the cache) the per-pose kernels (with parallel, also their
+    threaded batch variants; with simd, the SIMD batch kernel); returns the seconds it took."""
     import time
     from .manipulator import thesis_manipulator
     start = time.perf_counter()
@@ -1336,13 +1334,13 @@ def warm_up(manipulator: Manipulator | None = None, parallel: bool = False) -> f
     pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
     checker.check(pose)
     checker.check_rows(pose[None])
-    checker.check_rows(np.repeat(pose[None], checker.SIMD_MIN_POSES, axis=0))
     checker.safe_batch(pose[None])
     checker.safe(pose)
     checker.actuator_rates(pose, np.zeros(7))
+    if simd:
+        checker.check_rows(np.repeat(pose[None], 32, axis=0), kernel='simd')
     if parallel and numba.config.NUMBA_NUM_THREADS > 1:
         many = np.repeat(pose[None], 4 * _CHUNK, axis=0)   # above _serial's limit
         checker.check_rows(many)
-        checker.check_rows(many, kernel='per_pose')
         checker.safe_batch(many)
     return time.perf_counter() - start

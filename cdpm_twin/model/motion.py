@@ -135,7 +135,6 @@ from .collision import collision_model
 from .kinematics import (inverse_kinematics, jacobian_conditioning, jacobian_twist,
                          structure_matrix)
 from .manipulator import Manipulator
-from .numba_cache import drop_stale_cache
 from .pose import as_pose_batch, euler_rate_matrix, rotation_matrix
 from .safety import SafetyReport, SafetyThresholds, check_poses
 from .segments import segment_distance, segment_distance_kernel
@@ -920,8 +919,6 @@ def _check_motion_numpy(manip, x0, x1, thr, tol, criteria, budget, report):
 # numba path
 # ----------------------------------------------------------------------------------------
 
-# the kernels inline segments.segment_distance_kernel: an edit there must not run stale code
-drop_stale_cache(__file__, ('segments.py',))
 # cached on disk (a cold compile takes 10-15 s, which every node start would otherwise pay)
 _NB = dict(cache=True, fastmath=False, error_model='numpy')
 # helpers are only called from numba code: no Python wrapper to compile

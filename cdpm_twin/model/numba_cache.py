@@ -1,29 +1,183 @@
-"""numba's on-disk cache, kept honest across files.
+"""numba's on-disk cache, keyed on the kernels' source code rather than on where it is installed.
 
-numba keys the cache of a module's compiled functions on that module's own source file only.
-A kernel that inlines numba functions or freezes constants from another module would, after
-an edit of that other module, load stale machine code. `drop_stale_cache` removes a module's
-cache index when one of the files it depends on is newer than the index, so numba compiles
-it again.
+numba keys its cache on the source file's path and content: a second clone, a `colcon build`
+into another prefix or a new venv location would compile every kernel again (about a minute
+for the nodes' kernels, several for the SIMD batch kernel), and the node would sit silent
+meanwhile. It also only watches the module's own file, so a kernel that inlines numba
+functions or freezes constants from another module could load stale machine code after an
+edit of that other module.
+
+`SourceKeyedCacheLocator` fixes both for the modules of this package: a module's functions
+are cached under `cache_root()/<module>-<digest>/`, where the digest covers the module's own
+source and every module of this package it imports (transitively, by its relative imports).
+Identical sources share one cache wherever they are installed; an edit of any dependency
+gives a new digest, hence a fresh compile. numba still keys each entry on the signature, the
+CPU and its features, and refuses entries of another numba version.
+
+Importing this module registers the locator (cdpm_twin/model/__init__.py does, before any
+kernel is defined).
 """
 from __future__ import annotations
 
-import glob
+import contextlib
+import functools
+import hashlib
 import os
+import re
+import sys
+import threading
+import time
+
+import numba
+from numba.core import caching
+
+__all__ = ['SourceKeyedCacheLocator', 'cache_root', 'source_digest', 'cache_is_warm',
+           'compile_notice']
+
+NOTICE_PERIOD_S = 30.0     # progress lines on stderr while a kernel compiles
+
+_PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # cdpm_twin/
+_RELATIVE_IMPORT = re.compile(r'^\s*from\s+(\.+)([\w.]*)\s+import\s+(.+)$', re.MULTILINE)
 
 
-def drop_stale_cache(module_file: str, dependencies: tuple[str, ...]) -> None:
-    """Delete the numba cache index (`__pycache__/<module>.*.nbi`) of the module at
-    `module_file` if any of `dependencies` (file names beside it) was modified after it."""
-    here = os.path.dirname(os.path.abspath(module_file))
-    name = os.path.splitext(os.path.basename(module_file))[0]
-    try:
-        source_time = max(os.path.getmtime(os.path.join(here, d)) for d in dependencies)
-    except OSError:
-        return
-    for index in glob.glob(os.path.join(here, '__pycache__', f'{name}.*.nbi')):
+def cache_root() -> str:
+    """Directory of the cdpm_twin kernel caches: $CDPM_TWIN_CACHE_DIR, else
+    $NUMBA_CACHE_DIR/cdpm_twin, else $XDG_CACHE_HOME (or ~/.cache)/cdpm_twin; one
+    subdirectory per numba and Python version."""
+    root = os.environ.get('CDPM_TWIN_CACHE_DIR')
+    if not root and os.environ.get('NUMBA_CACHE_DIR'):
+        root = os.path.join(os.environ['NUMBA_CACHE_DIR'], 'cdpm_twin')
+    if not root:
+        base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'),
+                                                                 '.cache')
+        root = os.path.join(base, 'cdpm_twin')
+    return os.path.join(root, f'numba-{numba.__version__}-py{sys.version_info[0]}'
+                              f'{sys.version_info[1]}')
+
+
+def _imported_files(path: str) -> list[str]:
+    """The files of this package that the module at `path` imports with relative imports."""
+    with open(path, encoding='utf-8') as handle:
+        text = handle.read()
+    folder = os.path.dirname(path)
+    found = []
+    for dots, module, names in _RELATIVE_IMPORT.findall(text):
+        base = folder
+        for _ in range(len(dots) - 1):
+            base = os.path.dirname(base)
+        if module:
+            found.append(os.path.join(base, *module.split('.')) + '.py')
+        else:   # from . import a, b
+            for name in re.split(r'[,\s()]+', names):
+                if name and name != 'as':
+                    found.append(os.path.join(base, name) + '.py')
+    return [f for f in found if os.path.isfile(f)]
+
+
+@functools.lru_cache(maxsize=None)
+def _digest_cached(path: str, _stamp: tuple) -> str:
+    seen, todo = set(), [os.path.abspath(path)]
+    while todo:
+        current = todo.pop()
+        if current in seen:
+            continue
+        seen.add(current)
+        todo.extend(os.path.abspath(f) for f in _imported_files(current))
+    hasher = hashlib.sha256()
+    for name in sorted(seen):
+        hasher.update(os.path.relpath(name, _PACKAGE_ROOT).encode())
+        with open(name, 'rb') as handle:
+            hasher.update(hashlib.sha256(handle.read()).digest())
+    return hasher.hexdigest()
+
+
+def source_digest(path: str) -> str:
+    """sha256 (hex) of the module at `path` and of every package module it imports."""
+    folder = os.path.dirname(os.path.abspath(path))
+    stamp = tuple((f, os.stat(os.path.join(folder, f)).st_mtime_ns)
+                  for f in sorted(os.listdir(folder)) if f.endswith('.py'))
+    return _digest_cached(os.path.abspath(path), stamp)
+
+
+def _cache_dir(path: str) -> str:
+    name = os.path.splitext(os.path.basename(path))[0]
+    return os.path.join(cache_root(), f'{name}-{source_digest(path)[:24]}')
+
+
+class SourceKeyedCacheLocator(caching._CacheLocator):
+    """numba cache locator for this package's modules: the cache directory and the source
+    stamp are the digest of the sources (`source_digest`), not the install path."""
+
+    def __init__(self, py_func, py_file):
+        self._py_file = py_file
+        self._lineno = py_func.__code__.co_firstlineno
+        self._digest = source_digest(py_file)
+        self._cache_path = _cache_dir(py_file)
+
+    def get_cache_path(self):
+        return self._cache_path
+
+    def get_source_stamp(self):
+        return self._digest
+
+    def get_disambiguator(self):
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        path = os.path.abspath(py_file)
+        if not (path.startswith(_PACKAGE_ROOT + os.sep) and os.path.isfile(path)):
+            return None       # not ours: numba's own locators decide
+        self = cls(py_func, path)
         try:
-            if os.path.getmtime(index) < source_time:
-                os.remove(index)
+            self.ensure_cache_path()
         except OSError:
-            pass
+            return None       # not writable: numba's own locators (e.g. __pycache__)
+        return self
+
+
+def cache_is_warm(module_file: str) -> bool:
+    """True if the cache directory of the module at `module_file` holds an index already (its
+    kernels were compiled once for these sources; whether for this CPU numba decides)."""
+    folder = _cache_dir(module_file)
+    try:
+        return any(f.endswith('.nbi') for f in os.listdir(folder))
+    except OSError:
+        return False
+
+
+@contextlib.contextmanager
+def compile_notice(dispatcher, module_file: str, what: str, expected: str, stream=None):
+    """Around the first call of a slow-to-compile kernel: if `dispatcher` has no compiled
+    version in this process and its cache is cold, say on stderr that `what` compiles (and
+    how long it is `expected` to take), with a progress line every NOTICE_PERIOD_S."""
+    if dispatcher.signatures or cache_is_warm(module_file):
+        yield
+        return
+    stream = stream or sys.stderr
+    start = time.monotonic()
+    print(f'cdpm_twin: compiling {what} (first use of this code on this machine: {expected};'
+          f' cached for every later run in {cache_root()})', file=stream, flush=True)
+    done = threading.Event()
+
+    def progress():
+        while not done.wait(NOTICE_PERIOD_S):
+            print(f'cdpm_twin: still compiling {what} ({time.monotonic() - start:.0f} s)',
+                  file=stream, flush=True)
+
+    threading.Thread(target=progress, daemon=True).start()
+    try:
+        yield
+    finally:
+        done.set()
+        print(f'cdpm_twin: {what} compiled in {time.monotonic() - start:.0f} s', file=stream,
+              flush=True)
+
+
+def _register() -> None:
+    classes = caching.CacheImpl._locator_classes
+    if SourceKeyedCacheLocator not in classes:
+        classes.insert(0, SourceKeyedCacheLocator)
+
+
+_register()

@@ -38,8 +38,9 @@ import dataclasses
 from typing import Any
 
 import numpy as np
-import scipy.optimize
-import scipy.spatial
+
+# scipy.optimize and scipy.spatial are imported where used (NNLS fallback, LP references,
+# hull of eq. 2.3.3): at module level they were ~1 s of every node's start-up
 
 WRENCH_DIM = 6
 
@@ -250,6 +251,7 @@ def _least_distance(G: np.ndarray, h: np.ndarray):
     E = np.vstack([G.T, h[None, :] / scale])
     f = np.zeros(n + 1)
     f[n] = 1.0
+    import scipy.optimize
     u, rnorm = scipy.optimize.nnls(E, f, maxiter=50 * (G.shape[0] + n + 1))
     if rnorm <= _LDP_INFEASIBLE_RESIDUAL:
         return None
@@ -300,6 +302,7 @@ def null_space_margin(N: Any) -> float:
         if value > 0:
             return min(value, cap)
     try:
+        import scipy.spatial
         hull = scipy.spatial.ConvexHull(directions)
     except scipy.spatial.QhullError:
         return 0.0  # C lower-dimensional: the origin (in C) lies on its boundary
@@ -377,6 +380,7 @@ def force_closure_lp(A: Any, rank_tolerance: float = 1e-9) -> np.ndarray:
     c = np.zeros(m + 1)
     c[-1] = -1.0                                   # maximise t
     a_ub = np.hstack([-np.eye(m), np.ones((m, 1))])  # t - tau_k <= 0
+    import scipy.optimize
     b_ub = np.zeros(m)
     b_eq = np.zeros(WRENCH_DIM + 1)
     b_eq[-1] = 1.0
@@ -617,6 +621,7 @@ def wrench_feasible_lp(A: Any, wrench_external: Any, tension_min: Any,
     A, w, tmin, tmax, batch = _check_wrench_problem(A, wrench_external, tension_min, tension_max)
     m = A.shape[-1]
     feasible = np.zeros(A.shape[0], dtype=bool)
+    import scipy.optimize
     c = np.zeros(m)
     for p in range(A.shape[0]):
         result = scipy.optimize.linprog(c, A_eq=A[p], b_eq=w[p],

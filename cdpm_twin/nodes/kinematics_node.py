@@ -40,9 +40,11 @@ from sensor_msgs.msg import JointState
 
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.redundancy import resolve_stroke
+from ..model import fast_check
 from ..model.fast_check import FastChecker
 from ..model.safety import load_thresholds
 from .draining import RECEIVE_QOS, DrainingSubscription
+from .kernel_readiness import KernelReadiness
 from .node_runner import StartupError, spin_node
 from .messages import (REJECTION_TOPIC, MalformedCommand, PoseCommand, parse_pose_joint_state,
                        parse_pose_stamped, pose_message, rejection_notice, setpoint_message)
@@ -78,6 +80,8 @@ class KinematicsNode(Node):
         self._last_drop_time = -np.inf
         self._candidate_failures = 0
         self._candidates_skipped = 0               # forwarded while no one subscribed
+        self._candidates_not_ready = 0             # forwarded while the kernels compiled
+        self._last_kernel_state = None
         self._last_level = None
         self._last_diagnostics_time = -np.inf       # time.monotonic() of the last status
         self._pose_pub = self.create_publisher(JointState, 'pose_to_check', STREAM_QOS)
@@ -148,9 +152,13 @@ class KinematicsNode(Node):
                 safety_file or package_share_path('params', 'safety_monitor.yaml'))
         except (OSError, ValueError) as error:
             raise StartupError(f"parameter 'safety_params_file': {error}") from None
-        # the candidates' figures (lengths, tensions, zeta_9) with the compiled check: ~10 us
+        # the candidates' figures (lengths, tensions, zeta_9) with the compiled check: ~10 us;
+        # from the cache it is loaded here, cold it compiles in the background (meanwhile no
+        # candidates, and 6-DOF strokes from the numpy model: the monitor vetoes as not ready)
         self._fast = FastChecker(self._manipulator, self._thresholds)
-        self._fast.check(np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0]))   # compile / load cache
+        self._kernels = KernelReadiness(
+            lambda: self._fast.check(np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])),
+            (fast_check.__file__,), self.get_logger())
         known = {'manipulator_file', 'frame_id', 'default_stroke_m', 'diagnostics_period_s',
                  'stroke_resolution', 'max_stroke_step_m', 'safety_params_file', 'use_sim_time'}
         # rclpy ignores overrides it was not asked to declare: a typo would go unnoticed.
@@ -193,7 +201,7 @@ class KinematicsNode(Node):
             choice = resolve_stroke(self._manipulator, command.pose[:6], self._thresholds,
                                     previous_stroke=self._last_stroke_m,
                                     max_stroke_step_m=self._max_stroke_step_m,
-                                    checker=self._fast)
+                                    checker=self._fast if self._kernels.ready else None)
             command.pose[6] = choice.stroke
             self._last_stroke_m = float(choice.stroke)
         self._forward(command)
@@ -211,6 +219,9 @@ class KinematicsNode(Node):
             # nobody listens: rclpy would still build and serialise the message (~50 us of a
             # ~300 us command at 1 kHz); computed again as soon as a subscriber is matched
             self._candidates_skipped += 1
+            return
+        if not self._kernels.ready:
+            self._candidates_not_ready += 1
             return
         try:
             report = self._fast.check(command.pose)
@@ -230,9 +241,14 @@ class KinematicsNode(Node):
         now = time.monotonic()
         recent = now - self._last_drop_time <= self._diagnostics_period_s
         level = DiagnosticStatus.WARN if recent else DiagnosticStatus.OK
-        if only_on_change and level == self._last_level:
+        kernel_state = self._kernels.state
+        if kernel_state != 'ready':
+            level = (DiagnosticStatus.WARN if kernel_state == 'compiling'
+                     else DiagnosticStatus.ERROR)
+        if (only_on_change and level == self._last_level
+                and kernel_state == self._last_kernel_state):
             return
-        self._last_level = level
+        self._last_level, self._last_kernel_state = level, kernel_state
         self._last_diagnostics_time = now
         values = {'received': sum(c.received - c.waiting - c.overload for c in self._commands),
                   'dropped_overload': sum(c.overload + c.lost for c in self._commands),
@@ -243,6 +259,8 @@ class KinematicsNode(Node):
                   'dropped_pose_command_6dof': self._dropped['pose_command_6dof'],
                   'candidate_failures': self._candidate_failures,
                   'candidates_not_subscribed': self._candidates_skipped,
+                  'candidates_not_ready': self._candidates_not_ready,
+                  'kernels': kernel_state,
                   'last_drop_reason': self._last_drop_reason,
                   'default_stroke_m': self.get_parameter('default_stroke_m').value,
                   'last_stroke_m': '' if self._last_stroke_m is None else self._last_stroke_m,
@@ -253,7 +271,8 @@ class KinematicsNode(Node):
                       self._candidate_pub.get_subscription_count()}
         status = DiagnosticStatus(
             level=level, name=STATUS_NAME, hardware_id=self._manipulator.name,
-            message='dropping malformed commands' if recent else 'forwarding commands',
+            message=(self._kernels.message() if kernel_state != 'ready' else
+                     'dropping malformed commands' if recent else 'forwarding commands'),
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()

@@ -57,11 +57,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
+from ..model import fast_check, motion
 from ..model.collision import collision_model
 from ..model.command_check import CommandChecker, CommandVerdict
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
+from .kernel_readiness import KernelReadiness
 from .markers import safety_markers
 from .node_runner import StartupError, spin_node
 from .messages import (REJECTION_TOPIC, MalformedCommand, notice_stamp, parse_pose_joint_state,
@@ -133,6 +135,10 @@ def check_figures(verdict: CommandVerdict) -> dict:
             'sigma_min': float(verdict.fast.sigma_min),
             'condition_number': float(verdict.fast.condition_number),
             'force_closure_margin': float(verdict.fast.force_closure_margin)}
+
+
+class _NotReady(Exception):
+    """The kernels are still compiling: the command is vetoed unchecked."""
 
 
 class StateWriteError(Exception):
@@ -241,8 +247,11 @@ class SafetyMonitor(Node):
         self._declare_parameters()
         self.add_on_set_parameters_callback(self._refuse_parameter_change)
         self._checker = CommandChecker(self._manipulator, self._thresholds)
-        # compile (or load the numba cache) before subscribing: the first command is not slow
-        self._checker.warm_up()
+        # from the cache: loaded here, before subscribing (the first command is not slow);
+        # cold: compiled in the background while every command is vetoed as not ready
+        self._kernels = KernelReadiness(self._checker.warm_up,
+                                        (fast_check.__file__, motion.__file__),
+                                        self.get_logger())
         self._start_pose_problem: str | None = None    # set: every command is vetoed
         self._start_pose_source = 'none'
         self._start_pose_stamp = ''
@@ -428,6 +437,9 @@ class SafetyMonitor(Node):
         stamp_msg, stamp = command.stamp_msg(), stamp_text(command.stamp)
         report, reasons, approved = None, [], None
         try:
+            if not self._kernels.ready:
+                reasons = [self._kernels.not_ready_reason()]
+                raise _NotReady
             report = self._check(command.pose)
             safe = bool(report.safe)
             reasons = [] if safe else report.reasons()
@@ -450,6 +462,8 @@ class SafetyMonitor(Node):
                 if self._state_writer is not None:
                     # before the approval is published: a restarted monitor knows it
                     self._write_state(command)
+        except _NotReady:
+            pass
         except Exception as error:  # noqa: BLE001 - any failure of the check is a veto
             reasons = [check_error_reason(error)]
             approved = None
@@ -575,11 +589,16 @@ class SafetyMonitor(Node):
             return DiagnosticStatus(level=level, name=STATUS_PREFIX + name, message=message,
                                     hardware_id=hw, values=key_values(values))
 
-        out = []
+        kernel_level = {'ready': ok, 'compiling': warn}.get(self._kernels.state, error)
+        out = [status('kernels', kernel_level, self._kernels.message(),
+                      self._kernels.values())]
         last = self._last_check
         report = last['report'] if last else None
         if report is None:
             text = 'no command checked yet' if last is None else 'last check failed'
+            if last is not None and last['reasons'] and \
+                    last['reasons'][0]['criterion'] == 'not_ready':
+                text = 'last command not checked: kernels not ready'
             level = ok if last is None else error
             out += [status(n, level, text, {}) for n in ('collision', 'singularity', 'limits')]
         else:
@@ -698,7 +717,8 @@ class SafetyMonitor(Node):
                        bool(fast.wrench_infeasible))
         age = None if self._last_check_time is None else now - self._last_check_time
         stale = age is None or age > self._command_timeout_s
-        return checked, stale, self._last_verdict, tuple(self._other_publishers)
+        return (checked, stale, self._last_verdict, tuple(self._other_publishers),
+                self._kernels.state)
 
     def _publish_diagnostics(self, only_on_change: bool = False) -> None:
         now = time.monotonic()

@@ -351,54 +351,75 @@ def row2(ctx) -> dict:
         checker.check_rows(batch, kernel='simd', out=out)
         redone['count'] = checker.last_redo_count
 
+    use_simd = ctx.get('simd', True)
     with numba_threads(1):
         checker.check_rows(poses[:10])
-        checker.check_rows(poses[:64], kernel='simd')
         checker.safe_batch(poses[:10])
+        simd_rates = {}
+        if use_simd:
+            checker.check_rows(poses[:64], kernel='simd')
+            simd_rates = {
+                'simd_batch': rate(simd, poses, 'simd_batch'),
+                'verdict_only_batch': rate(lambda b: checker.safe_batch(b, kernel='simd'),
+                                           poses, 'verdict_only_batch'),
+                'verdict_only_batch_safe_poses': rate(
+                    lambda b: checker.safe_batch(b, kernel='simd'), safe_poses,
+                    'verdict_only_batch_safe_poses')}
         rates = _interleaved({
-            'simd_batch': rate(simd, poses, 'simd_batch'),
+            **simd_rates,
             'per_pose_loop_compiled': rate(
                 lambda b: checker.check_rows(b, kernel='per_pose', out=out), poses,
                 'per_pose_loop_compiled'),
-            'verdict_only_batch': rate(checker.safe_batch, poses, 'verdict_only_batch'),
-            'verdict_only_batch_safe_poses': rate(checker.safe_batch, safe_poses,
-                                                  'verdict_only_batch_safe_poses'),
+            'verdict_only_per_pose_early_out': rate(checker.safe_batch, poses,
+                                                    'verdict_only_per_pose_early_out'),
             'fast_single_pose_python_loop': rate(python_loop, loop),
             'numpy_check_poses_batched': rate(lambda b: check_poses(manip, b, thr),
                                               numpy_batch),
         }, s.repeat)
-        stages = _stage_costs(checker, poses[:min(len(poses), 20_000)], s.repeat)
+        stages = (_stage_costs(checker, poses[:min(len(poses), 20_000)], s.repeat)
+                  if use_simd else None)
         from .bench_arithmetic import arithmetic_costs
         arithmetic = arithmetic_costs(s.arithmetic_passes)
     import numba
     threads = numba.config.NUMBA_NUM_THREADS
     with numba_threads(threads):
         checker.check_rows(poses[:1024])
-        all_threads = _interleaved({'fast_batch_all_threads': rate(checker.check_rows, poses)},
-                                   s.repeat)
+        # the default batch path (per-pose kernel, numba prange): what needs no SIMD compile
+        all_threads = _interleaved({'per_pose_batch_all_threads': rate(checker.check_rows,
+                                                                       poses)}, s.repeat)
     safe_fraction = float(np.mean(checker.safe_batch(poses)))
-    fast = _median(rates['simd_batch'])
     per_pose = _median(rates['per_pose_loop_compiled'])
-    return {
-        'figures': {
+    figures = {'per_pose_batch_all_threads_poses_per_s':
+               _median(all_threads['per_pose_batch_all_threads'])}
+    fast = None
+    if use_simd:
+        fast = _median(rates['simd_batch'])
+        figures = {
             'fast_batch_poses_per_s': fast,
             'verdict_only_batch_poses_per_s': _median(rates['verdict_only_batch']),
             'verdict_only_batch_safe_poses_per_s':
                 _median(rates['verdict_only_batch_safe_poses']),
-            'fast_batch_all_threads_poses_per_s': _median(all_threads['fast_batch_all_threads']),
-            'simd_speedup_over_per_pose_loop': fast / per_pose,
-        },
+            **figures,
+            'simd_speedup_over_per_pose_loop': fast / per_pose}
+    return {
+        'figures': figures,
+        **({} if use_simd else {'partly_not_available': {
+            'fast_batch (SIMD kernel)': 'not run: --no-simd (the optional SIMD kernel '
+                                        'compiles for minutes on first use)'}}),
         'baseline': {
             'per_pose_loop_compiled_poses_per_s': per_pose,
+            'verdict_only_per_pose_early_out_poses_per_s':
+                _median(rates['verdict_only_per_pose_early_out']),
             'fast_single_pose_python_loop_poses_per_s':
                 _median(rates['fast_single_pose_python_loop']),
             'numpy_check_poses_batched_poses_per_s':
                 _median(rates['numpy_check_poses_batched']),
         },
-        'meets_goal': fast >= 1e6,
+        'meets_goal': fast is not None and fast >= 1e6,
         'details': {'poses': s.batch_poses, 'loop_poses': s.loop_poses,
                     'numpy_batch_poses': s.numpy_batch_poses, 'repetitions': s.repeat,
-                    'kernel': 'batch_check (SIMD across poses, blocks of 16)',
+                    'kernel': 'batch_check (SIMD across poses, blocks of 16; optional, '
+                              "kernel='simd'); the default batch path is the per-pose loop",
                     'output_buffer': 'simd_batch and per_pose_loop_compiled both write into '
                                      'one preallocated, pre-touched rows array '
                                      '(check_rows(out=...)); the other rows allocate',
@@ -521,12 +542,13 @@ def row6(ctx) -> dict:
         return time.perf_counter() - start, value
 
     with numba_threads(1):
-        fast_s, rows = timed(lambda: checker.check_rows(poses))
-        verdict_s, safe = timed(lambda: checker.safe_batch(poses))
+        kernel = 'simd' if ctx.get('simd', True) else 'per_pose'
+        fast_s, rows = timed(lambda: checker.check_rows(poses, kernel=kernel))
+        verdict_s, safe = timed(lambda: checker.safe_batch(poses, kernel=kernel))
     figures = {'fast_batch_poses_per_s': len(poses) / fast_s,
                'verdict_only_batch_poses_per_s': len(poses) / verdict_s}
     baseline = {}
-    details = {'poses': len(poses), 'resolution_m': s.workspace_resolution_m,
+    details = {'kernel': kernel, 'poses': len(poses), 'resolution_m': s.workspace_resolution_m,
                'strokes': len(strokes), 'orientations': 1,
                'safe_fraction': float(np.mean(safe))}
     if sweep is not None:
@@ -1076,12 +1098,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--json', metavar='FILE', help='write the results as JSON')
     parser.add_argument('--repeat', type=int, metavar='N',
                         help='repetitions per timing, median taken (default 7, quick 3)')
+    parser.add_argument('--no-simd', action='store_true',
+                        help='skip the optional SIMD batch kernel (compiled for minutes on '
+                             'first use): row 2 reports the per-pose batch path only')
     parser.add_argument('--rows', default=','.join(ROWS),
                         help='comma-separated rows to run (default all)')
     return parser
 
 
-def run(quick: bool = False, repeat: int | None = None, rows=ROWS) -> dict:
+def run(quick: bool = False, repeat: int | None = None, rows=ROWS, simd: bool = True) -> dict:
     from ..model.fast_check import FastChecker, warm_up
     from ..model.manipulator import package_share_path, thesis_manipulator
     from ..model.safety import load_thresholds
@@ -1089,11 +1114,11 @@ def run(quick: bool = False, repeat: int | None = None, rows=ROWS) -> dict:
     settings = Settings(quick, repeat)
     manipulator = thesis_manipulator()
     thresholds = load_thresholds(package_share_path('params', 'safety_monitor.yaml'))
-    compile_s = warm_up(manipulator)
+    compile_s = warm_up(manipulator, parallel=True, simd=simd)
     ctx = {'manipulator': manipulator, 'thresholds': thresholds, 's': settings,
-           'checker': FastChecker(manipulator, thresholds)}
+           'checker': FastChecker(manipulator, thresholds), 'simd': simd}
     result = {'command': 'cdpm-twin bench' + (' --quick' if quick else '')
-              + (f' --repeat {repeat}' if repeat else ''),
+              + (f' --repeat {repeat}' if repeat else '') + ('' if simd else ' --no-simd'),
               'quick': quick, 'repeat': settings.repeat, 'machine': machine_info(),
               'compile_s': compile_s, 'rows': {}, 'goals': GOALS, 'titles': TITLES,
               'started_unix': time.time()}
@@ -1142,7 +1167,7 @@ def main(argv=None) -> int:
     if args.repeat is not None and args.repeat < 1:
         print('cdpm-twin bench: --repeat must be >= 1', file=sys.stderr)
         return 2
-    result = _jsonable(run(args.quick, args.repeat, rows))
+    result = _jsonable(run(args.quick, args.repeat, rows, simd=not args.no_simd))
     print(table(result))
     print(f"[bench] total {result['total_s']:.1f} s", file=sys.stderr)
     if args.json:

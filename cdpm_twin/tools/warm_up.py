@@ -1,11 +1,12 @@
-"""Compile the numba kernels (fast check, motion check, batch kernels) into numba's on-disk cache.
+"""Compile the nodes' numba kernels (per-pose check, motion check) into the on-disk cache.
 
-  python -m cdpm_twin.tools.warm_up [--nodes]
+  python -m cdpm_twin.tools.warm_up [--simd] [--threads]
 
-A cold compile takes 2-6 min, most of it the SIMD batch kernels (serial and threaded); with
---nodes only what the nodes run (the per-pose check and the motion check, ~30 s). Every start
-after it loads the cache in about a second. The set-up scripts run this once, so that no
-node's start-up (and no test's discovery wait) pays for the compile.
+The set-up scripts run it once per machine (and per change of the model's sources): then
+every node, test and tool of any clone or install of the same code loads the kernels from the
+cache in about a second (`cdpm_twin.model.numba_cache`). Cold, the nodes' kernels take about
+40-90 s on 2 cores. --simd also compiles the optional SIMD batch kernel (minutes; otherwise
+compiled on its first use, with a notice), --threads the threaded per-pose batch variants.
 """
 import argparse
 import sys
@@ -14,17 +15,22 @@ import time
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--simd', action='store_true',
+                        help='also the optional SIMD batch kernel (minutes when cold)')
+    parser.add_argument('--threads', action='store_true',
+                        help='also the threaded variants of the per-pose batch kernels')
     parser.add_argument('--nodes', action='store_true',
-                        help="only the nodes' kernels (per-pose and motion check)")
+                        help='only the nodes\' kernels (the default; kept for old scripts)')
     options = parser.parse_args(argv)
     from ..model.command_check import CommandChecker
     from ..model.fast_check import warm_up
     from ..model.manipulator import thesis_manipulator
+    from ..model.numba_cache import cache_root
     start = time.perf_counter()
     CommandChecker(thesis_manipulator()).warm_up()
-    if not options.nodes:
-        warm_up(thesis_manipulator(), parallel=True)      # and the batch kernels
-    print(f'numba kernels ready in {time.perf_counter() - start:.1f} s')
+    if options.simd or options.threads:
+        warm_up(thesis_manipulator(), parallel=options.threads, simd=options.simd)
+    print(f'numba kernels ready in {time.perf_counter() - start:.1f} s (cache: {cache_root()})')
     return 0
 
 
