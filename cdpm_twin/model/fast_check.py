@@ -86,6 +86,8 @@ _JACOBI_TOLERANCE2 = 1e-30
 _JACOBI_MAX_SWEEPS = 40
 # Decisions taken from bounds carry this relative slack; inside it the exact path decides.
 _BOUND_SLACK = 1e-6
+# what a cold compile of a threaded batch variant takes (quoted on stderr at its first use)
+EXPECTED_THREADED_COMPILE = 'about 1 min'
 
 # ---------------------------------------------------------------------------------------------
 # Layout of one result row (float64). Flags are 0.0 / 1.0.
@@ -1233,9 +1235,12 @@ class FastChecker:
                     check_many(poses[again], self._geo, self._segs, self._pairs,
                                self._rsum, sub)
                     rows[again] = sub
+        elif _serial(count):
+            bad = check_many(*args)
         else:
-            run = check_many if _serial(count) else check_many_parallel
-            bad = run(*args)
+            with compile_notice(check_many_parallel, __file__,
+                                'the threaded per-pose batch kernel', EXPECTED_THREADED_COMPILE):
+                bad = check_many_parallel(*args)
         if bad >= 0:
             raise ValueError(f'poses: contains NaN or inf (first at pose {bad})')
         fallback = np.flatnonzero(rows[:, O_FALLBACK] != 0.0)
@@ -1287,8 +1292,12 @@ class FastChecker:
         if kernel not in ('auto', 'per_pose'):
             raise ValueError(f"kernel: 'auto', 'simd' or 'per_pose', got {kernel!r}")
         out = np.empty(flat.shape[0], dtype=np.int8)
-        kernel = safe_many if _serial(flat.shape[0]) else safe_many_parallel
-        kernel(flat, self._geo, self._segs, self._pairs, self._rsum, out)
+        if _serial(flat.shape[0]):
+            safe_many(flat, self._geo, self._segs, self._pairs, self._rsum, out)
+        else:
+            with compile_notice(safe_many_parallel, __file__,
+                                'the threaded per-pose verdict kernel', EXPECTED_THREADED_COMPILE):
+                safe_many_parallel(flat, self._geo, self._segs, self._pairs, self._rsum, out)
         if np.any(out < 0):
             raise ValueError(f'poses: contains NaN or inf (first at pose '
                              f'{int(np.flatnonzero(out < 0)[0])})')

@@ -146,12 +146,21 @@ def cache_is_warm(module_file: str) -> bool:
         return False
 
 
+def _has_cached_index(dispatcher, module_file: str) -> bool:
+    """The dispatcher's own cache index exists (numba internals; if they move, the
+    module's cache directory decides)."""
+    try:
+        return os.path.exists(dispatcher._cache._cache_file._index_path)
+    except AttributeError:
+        return cache_is_warm(module_file)
+
+
 @contextlib.contextmanager
 def compile_notice(dispatcher, module_file: str, what: str, expected: str, stream=None):
     """Around the first call of a slow-to-compile kernel: if `dispatcher` has no compiled
     version in this process and its cache is cold, say on stderr that `what` compiles (and
     how long it is `expected` to take), with a progress line every NOTICE_PERIOD_S."""
-    if dispatcher.signatures or cache_is_warm(module_file):
+    if dispatcher.signatures or _has_cached_index(dispatcher, module_file):
         yield
         return
     stream = stream or sys.stderr
