@@ -1,0 +1,351 @@
+"""Forward kinematics: the 7-DOF pose X from measured cable lengths and the measured stroke.
+
+The stroke s23 is measured directly, so it is taken as given; the six platform coordinates
+[x, y, z, phi_x, phi_y, phi_z] (m, rad; CS1, pose conventions of `pose`) are the nonlinear
+least-squares solution of the m cable-length residuals r(X) = l(X) - l_meas (m):
+
+    Gauss-Newton with the analytic Jacobian dl/dX (rows 1..m, columns 1..6 of
+    `kinematics.jacobian_pose`: derivatives with respect to the pose coordinates themselves,
+    Euler angles included, not the twist), the step solved by SVD (which also gives the
+    condition figure sigma_min) and a backtracking line search (the full step first, halved
+    until the sum of squares decreases).
+
+It is warm-started from a given pose (the last one); when none is given, or the warm start
+does not end at a consistent solution, from `fallback_starts` (the frame's centre at three
+heights), keeping the best. Everything is batched over leading poses (`solve_batch`), and
+`forward_kinematics` is the batch of one.
+
+Nothing is guessed: every result carries a status,
+  'converged'            - the Gauss-Newton step fell below STEP_TOLERANCE and the largest
+                           residual is within the residual tolerance;
+  'inconsistent lengths' - the solver converged, but no pose reproduces the lengths to the
+                           residual tolerance (a slack or mis-zeroed cable, a length no pose
+                           reaches): the residual figures say by how much;
+  'singular'             - converged, but sigma_min of the 8x6 Jacobian is below
+                           SINGULAR_SIGMA_MIN: a direction of the pose is not determined;
+  'did not converge'     - the iteration cap was reached, or no step along the Gauss-Newton
+                           direction reduced the residual (step stagnation);
+  'invalid input'        - wrong count, NaN/inf, a length <= 0, or a stroke outside the
+                           manipulator's range by more than STROKE_RANGE_TOLERANCE_M.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .kinematics import inverse_kinematics, jacobian_pose
+from .manipulator import Manipulator
+from .pose import POSE_SIZE
+
+# The solve is converged when the Gauss-Newton step (the solver's estimate of its remaining
+# error) is at most this in every coordinate (m and rad). Convergence is quadratic for
+# consistent lengths, so the pose is then exact to round-off (~1e-14 m).
+STEP_TOLERANCE = 1e-11
+# Largest |l_meas - l(X)| of a consistent solution, m (default of `residual_tolerance_m`). A
+# consistent solve leaves ~1e-14 m; this leaves room for encoder noise of a real winch
+# (~0.1 mm) and still exposes a cable that is slack or mis-zeroed by a millimetre or more.
+RESIDUAL_TOLERANCE_M = 1e-3
+# sigma_min (m per m or m per rad) of dl/dX (m x 6) below which the solution is 'singular'
+# (a pose error of 1 mm would change the lengths by less than 1e-9 mm).
+SINGULAR_SIGMA_MIN = 1e-6
+# Singular values below this fraction of the largest are dropped from the Gauss-Newton step
+# (a pseudo-inverse step, so a near-singular start does not throw the pose away).
+STEP_RCOND = 1e-12
+# A measured stroke may lie outside [stroke_min, stroke_max] by this much (m) before the input
+# is invalid (encoder noise at the end stops); the pose keeps the measured value.
+STROKE_RANGE_TOLERANCE_M = 1e-3
+# ... or when the pose is stationary: |J^T r| <= this * sigma_max |r|, i.e. the residual is
+# orthogonal (to 1e-7 rad) to every direction the pose can move the lengths in: the
+# least-squares minimum of lengths no pose reproduces exactly. Round-off in the sum of squares
+# stops the descent at ~1e-8 (measured: 4e-9 .. 7e-8 where no damped step reduced it).
+GRADIENT_TOLERANCE = 1e-7
+MAX_ITERATIONS = 100
+# Levenberg damping mu (lambda = mu sigma_max^2): a warm start begins nearly Gauss-Newton;
+# a failed step raises mu tenfold, an accepted one lowers it; above MAX_DAMPING the step is
+# ~1e-12 of the Gauss-Newton step and the solve has stagnated.
+INITIAL_DAMPING = 1e-6
+MIN_DAMPING = 1e-12
+MAX_DAMPING = 1e12
+
+STATUS_CONVERGED = 'converged'
+STATUS_DID_NOT_CONVERGE = 'did not converge'
+STATUS_INCONSISTENT = 'inconsistent lengths'
+STATUS_SINGULAR = 'singular'
+STATUS_INVALID = 'invalid input'
+
+
+@dataclasses.dataclass(frozen=True)
+class ForwardKinematicsResult:
+    """The pose from one set of measured lengths.
+
+    pose: (7,) X (m, rad, m) in CS1; the last iterate even when not converged (NaN for
+        invalid input) - use it only when `ok`.
+    residual_rms_m, residual_max_m: RMS and max over cables of |l_meas - l(pose)|, m: the
+        consistency figure (a slack or mis-zeroed cable shows here).
+    residuals_m: (m,) l_meas - l(pose), m (which cable is off).
+    sigma_min: smallest singular value of dl/dX (m x 6) at the pose: how well the lengths
+        determine the pose (a length error e moves the pose by up to e / sigma_min).
+    iterations: Gauss-Newton steps taken by the solve that gave `pose`.
+    starts_tried: start poses solved from (1 for a warm start that converged).
+    converged: the solver met STEP_TOLERANCE (independently of the residual).
+    status: one of the STATUS_* strings; reason: one line with the figures behind it.
+    """
+
+    pose: np.ndarray
+    residual_rms_m: float
+    residual_max_m: float
+    residuals_m: np.ndarray
+    sigma_min: float
+    iterations: int
+    starts_tried: int
+    converged: bool
+    status: str
+    reason: str
+
+    @property
+    def ok(self) -> bool:
+        """The pose is the (locally unique) pose of the lengths to the tolerances."""
+        return self.status == STATUS_CONVERGED
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchSolve:
+    """Gauss-Newton from one start per row, shape (n, ...): see `solve_batch`."""
+
+    poses: np.ndarray          # (n, 7)
+    residuals_m: np.ndarray    # (n, m) l_meas - l(pose)
+    sigma_min: np.ndarray      # (n,)
+    iterations: np.ndarray     # (n,) int
+    converged: np.ndarray      # (n,) bool: the step fell below STEP_TOLERANCE
+    stagnated: np.ndarray      # (n,) bool: the line search found no decrease
+
+    @property
+    def residual_max_m(self) -> np.ndarray:
+        return np.max(np.abs(self.residuals_m), axis=-1)
+
+    @property
+    def residual_rms_m(self) -> np.ndarray:
+        return np.sqrt(np.mean(self.residuals_m ** 2, axis=-1))
+
+
+def _lengths_and_jacobian(manipulator: Manipulator, poses: np.ndarray):
+    """l (n, m) and dl/dX[:, :6] (n, m, 6) at poses (n, 7)."""
+    kin = inverse_kinematics(manipulator, poses)
+    m = manipulator.cable_count
+    return kin.cable_lengths_m, jacobian_pose(manipulator, kin)[:, :m, :6]
+
+
+def _svd(jac: np.ndarray, residual: np.ndarray):
+    """SVD pieces of the linearised problem jac dx = -residual: U^T r (n, 6), s (n, 6) with
+    singular values below STEP_RCOND * s_max zeroed, Vt (n, 6, 6)."""
+    u, s, vt = np.linalg.svd(jac, full_matrices=False)          # (n,m,6) (n,6) (n,6,6)
+    s = np.where(s > STEP_RCOND * s[:, :1], s, 0.0)
+    return np.einsum('nmk,nm->nk', u, residual), s, vt
+
+
+def _damped_step(coeff, s, vt, mu):
+    """Levenberg step dx (n, 6) = -V diag(s / (s^2 + mu s_max^2)) U^T r; mu = 0 is the
+    minimum-norm Gauss-Newton step."""
+    lam = mu[:, None] * s[:, :1] ** 2
+    denom = s ** 2 + lam
+    gain = np.where(denom > 0, s / np.where(denom > 0, denom, 1.0), 0.0)
+    return -np.einsum('nkj,nk->nj', vt, gain * coeff)
+
+
+def solve_batch(manipulator: Manipulator, lengths_m, strokes_m, starts,
+                max_iterations: int = MAX_ITERATIONS) -> BatchSolve:
+    """Levenberg-Marquardt for n rows at once, no input checks (see `forward_kinematics`).
+
+    lengths_m: (n, m) measured cable lengths, m. strokes_m: (n,) measured s23, m.
+    starts: (n, 7) start poses (their s23 is replaced by strokes_m).
+
+    Each iteration: at the current pose, stop if the Gauss-Newton step is at most
+    STEP_TOLERANCE in every coordinate (the step is then applied: the pose is exact to its
+    square) or the pose is stationary (GRADIENT_TOLERANCE); else try the damped step, and
+    raise the damping tenfold until the sum of squares drops (lower it tenfold once it does).
+    Damping above MAX_DAMPING without a drop is stagnation.
+    """
+    lengths_m = np.asarray(lengths_m, dtype=float)
+    poses = np.array(starts, dtype=float, copy=True)
+    n = poses.shape[0]
+    poses[:, 6] = strokes_m
+    iterations = np.zeros(n, dtype=int)
+    converged = np.zeros(n, dtype=bool)
+    stagnated = np.zeros(n, dtype=bool)
+    sigma_min = np.full(n, np.nan)
+    residuals = np.empty_like(lengths_m)
+    mu_all = np.full(n, INITIAL_DAMPING)
+    active = np.arange(n)
+    lengths, jac = _lengths_and_jacobian(manipulator, poses)
+    res = lengths - lengths_m
+    while active.size:
+        coeff, s, vt = _svd(jac, res)
+        sigma_min[active] = s[:, -1]
+        residuals[active] = -res         # l_meas - l(X)
+        gn_step = _damped_step(coeff, s, vt, np.zeros(active.size))
+        small = np.max(np.abs(gn_step), axis=-1) <= STEP_TOLERANCE
+        # stationary: the residual is orthogonal to the range of J (cosine of the angle)
+        norm_r = np.linalg.norm(res, axis=-1)
+        gradient = np.linalg.norm(s * coeff, axis=-1)
+        stationary = gradient <= GRADIENT_TOLERANCE * s[:, 0] * norm_r
+        if small.any():                  # the last, tiny step: square the error away
+            rows = active[small]
+            poses[rows, :6] += gn_step[small]
+            residuals[rows] = lengths_m[rows] - inverse_kinematics(
+                manipulator, poses[rows]).cable_lengths_m
+        done = small | stationary
+        converged[active[done]] = True
+        done |= iterations[active] >= max_iterations
+        keep = ~done
+        active, coeff, s, vt, res = active[keep], coeff[keep], s[keep], vt[keep], res[keep]
+        if not active.size:
+            break
+        cost = np.einsum('nm,nm->n', res, res)
+        mu = mu_all[active]
+        pending = np.arange(active.size)
+        accepted = np.zeros(active.size, dtype=bool)
+        while pending.size:
+            rows = active[pending]
+            trial = poses[rows].copy()
+            trial[:, :6] += _damped_step(coeff[pending], s[pending], vt[pending], mu[pending])
+            trial_res = inverse_kinematics(manipulator, trial).cable_lengths_m - lengths_m[rows]
+            better = np.einsum('nm,nm->n', trial_res, trial_res) < cost[pending]
+            poses[rows[better]] = trial[better]
+            accepted[pending[better]] = True
+            mu[pending[better]] = np.maximum(mu[pending[better]] * 0.1, MIN_DAMPING)
+            pending = pending[~better]
+            mu[pending] *= 10.0
+            give_up = mu[pending] > MAX_DAMPING
+            stagnated[active[pending[give_up]]] = True
+            pending = pending[~give_up]
+        mu_all[active] = mu
+        active = active[accepted]
+        iterations[active] += 1
+        if active.size:
+            lengths, jac = _lengths_and_jacobian(manipulator, poses[active])
+            res = lengths - lengths_m[active]
+    # the same rotation with each angle in [-pi, pi)
+    poses[:, 3:6] = np.mod(poses[:, 3:6] + np.pi, 2 * np.pi) - np.pi
+    return BatchSolve(poses=poses, residuals_m=residuals, sigma_min=sigma_min,
+                      iterations=iterations, converged=converged, stagnated=stagnated)
+
+
+def fallback_starts(manipulator: Manipulator, stroke_m: float) -> np.ndarray:
+    """Start poses (3, 7) when there is no last pose: level (zero angles) at the centre of the
+    frame points' footprint, at 1/4, 1/2 and 3/4 of the height from the floor (z = min(0,
+    lowest frame point)) to the highest frame point, with the stroke `stroke_m`, CS1."""
+    lo = manipulator.frame_points_m.min(axis=0)
+    hi = manipulator.frame_points_m.max(axis=0)
+    floor = min(0.0, float(lo[2]))
+    starts = np.zeros((3, POSE_SIZE))
+    starts[:, 0:2] = 0.5 * (lo[:2] + hi[:2])
+    starts[:, 2] = floor + np.array([0.25, 0.5, 0.75]) * (hi[2] - floor)
+    starts[:, 6] = stroke_m
+    return starts
+
+
+def _invalid(manipulator: Manipulator, reason: str) -> ForwardKinematicsResult:
+    m = manipulator.cable_count
+    return ForwardKinematicsResult(
+        pose=np.full(POSE_SIZE, np.nan), residual_rms_m=np.nan, residual_max_m=np.nan,
+        residuals_m=np.full(m, np.nan), sigma_min=np.nan, iterations=0, starts_tried=0,
+        converged=False, status=STATUS_INVALID, reason=f'{STATUS_INVALID}: {reason}')
+
+
+def _check_input(manipulator: Manipulator, lengths_m, stroke_m, start):
+    """(lengths (m,), stroke, start (7,) or None) or a reason string."""
+    m = manipulator.cable_count
+    try:
+        lengths = np.asarray(lengths_m, dtype=float).reshape(-1)
+        stroke = float(stroke_m)
+    except (TypeError, ValueError) as error:
+        return f'not numeric ({error})'
+    if lengths.size != m:
+        return f'expected {m} cable lengths, got {lengths.size}'
+    if not np.all(np.isfinite(lengths)):
+        return f'cable length {int(np.flatnonzero(~np.isfinite(lengths))[0]) + 1} is not finite'
+    if np.any(lengths <= 0):
+        k = int(np.flatnonzero(lengths <= 0)[0])
+        return f'cable length {k + 1} is {lengths[k]!r} m (must be > 0)'
+    if not np.isfinite(stroke):
+        return f'stroke {stroke!r} is not finite'
+    low = manipulator.stroke_min_m - STROKE_RANGE_TOLERANCE_M
+    high = manipulator.stroke_max_m + STROKE_RANGE_TOLERANCE_M
+    if not low <= stroke <= high:
+        return (f'stroke {stroke:.6g} m outside [{manipulator.stroke_min_m:g}, '
+                f'{manipulator.stroke_max_m:g}] m by more than {STROKE_RANGE_TOLERANCE_M:g} m')
+    if start is not None:
+        try:
+            start = np.asarray(start, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as error:
+            return f'start pose not numeric ({error})'
+        if start.size != POSE_SIZE or not np.all(np.isfinite(start)):
+            return f'start pose must be {POSE_SIZE} finite values'
+    return lengths, stroke, start
+
+
+def forward_kinematics(manipulator: Manipulator, lengths_m, stroke_m, start=None,
+                       residual_tolerance_m: float = RESIDUAL_TOLERANCE_M,
+                       max_iterations: int = MAX_ITERATIONS) -> ForwardKinematicsResult:
+    """The pose X (7,) of measured cable lengths (m,) [m] and the measured stroke s23 [m].
+
+    start: the last pose (7,) to warm-start from (its s23 is ignored), or None. If it is None,
+    or the solve from it does not end 'converged', the solver also starts from
+    `fallback_starts` and keeps the solution with the smallest residual.
+    residual_tolerance_m: largest |l_meas - l(X)| [m] of a consistent solution.
+    """
+    checked = _check_input(manipulator, lengths_m, stroke_m, start)
+    if isinstance(checked, str):
+        return _invalid(manipulator, checked)
+    lengths, stroke, start = checked
+    tried = 0
+    best = None
+    for starts in ([start] if start is not None else []), fallback_starts(manipulator, stroke):
+        if len(starts) == 0:
+            continue
+        starts = np.asarray(starts, dtype=float).reshape(-1, POSE_SIZE)
+        solve = solve_batch(manipulator, np.broadcast_to(lengths, (len(starts), lengths.size)),
+                            np.full(len(starts), stroke), starts, max_iterations)
+        tried += len(starts)
+        # prefer converged solves, then the smallest residual
+        score = np.where(solve.converged, 0.0, 1.0) * 1e300 + solve.residual_max_m
+        k = int(np.argmin(score))
+        candidate = _result(solve, k, tried, residual_tolerance_m)
+        if best is None or _better(candidate, best):
+            best = candidate
+        if best.status == STATUS_CONVERGED:
+            break
+    return dataclasses.replace(best, starts_tried=tried)
+
+
+def _better(a: ForwardKinematicsResult, b: ForwardKinematicsResult) -> bool:
+    if a.converged != b.converged:
+        return a.converged
+    return a.residual_max_m < b.residual_max_m
+
+
+def _result(solve: BatchSolve, k: int, tried: int, tolerance: float) -> ForwardKinematicsResult:
+    rms, worst = float(solve.residual_rms_m[k]), float(solve.residual_max_m[k])
+    sigma, its = float(solve.sigma_min[k]), int(solve.iterations[k])
+    residuals = solve.residuals_m[k].copy()
+    figures = (f'residual max {worst:.3g} m (cable {int(np.argmax(np.abs(residuals))) + 1}), '
+               f'rms {rms:.3g} m, sigma_min {sigma:.3g}, {its} iterations')
+    if not solve.converged[k]:
+        why = ('no step reduced the residual (stagnation)' if solve.stagnated[k]
+               else f'iteration cap {its} reached')
+        status, reason = STATUS_DID_NOT_CONVERGE, f'{STATUS_DID_NOT_CONVERGE}: {why}; {figures}'
+    elif worst > tolerance:
+        status = STATUS_INCONSISTENT
+        reason = (f'{STATUS_INCONSISTENT}: no pose reproduces the lengths to {tolerance:g} m '
+                  f'(slack or mis-zeroed cable, or unreachable lengths); {figures}')
+    elif sigma < SINGULAR_SIGMA_MIN:
+        status = STATUS_SINGULAR
+        reason = (f'{STATUS_SINGULAR}: the lengths do not determine the pose '
+                  f'(sigma_min below {SINGULAR_SIGMA_MIN:g}); {figures}')
+    else:
+        status, reason = STATUS_CONVERGED, f'{STATUS_CONVERGED}: {figures}'
+    return ForwardKinematicsResult(
+        pose=solve.poses[k].copy(), residual_rms_m=rms, residual_max_m=worst,
+        residuals_m=residuals, sigma_min=sigma, iterations=its, starts_tried=tried,
+        converged=bool(solve.converged[k]), status=status, reason=reason)
