@@ -62,8 +62,9 @@ STROKE_RANGE_TOLERANCE_M = 1e-3
 GRADIENT_TOLERANCE = 1e-7
 MAX_ITERATIONS = 100
 # Levenberg damping mu (lambda = mu sigma_max^2): a warm start begins nearly Gauss-Newton;
-# a failed step raises mu tenfold, an accepted one lowers it; above MAX_DAMPING the step is
-# ~1e-12 of the Gauss-Newton step and the solve has stagnated.
+# failed steps raise mu (x2, x4, x8 ...), accepted ones lower it by their gain ratio
+# (Nielsen 1999); above MAX_DAMPING the step is ~1e-12 of the Gauss-Newton step and the
+# solve has stagnated.
 INITIAL_DAMPING = 1e-6
 MIN_DAMPING = 1e-12
 MAX_DAMPING = 1e12
@@ -163,7 +164,7 @@ def solve_batch(manipulator: Manipulator, lengths_m, strokes_m, starts,
     Each iteration: at the current pose, stop if the Gauss-Newton step is at most
     STEP_TOLERANCE in every coordinate (the step is then applied: the pose is exact to its
     square) or the pose is stationary (GRADIENT_TOLERANCE); else try the damped step, and
-    raise the damping tenfold until the sum of squares drops (lower it tenfold once it does).
+    raise the damping until the sum of squares drops (then lower it by the gain ratio).
     Damping above MAX_DAMPING without a drop is stagnation.
     """
     lengths_m = np.asarray(lengths_m, dtype=float)
@@ -176,6 +177,7 @@ def solve_batch(manipulator: Manipulator, lengths_m, strokes_m, starts,
     sigma_min = np.full(n, np.nan)
     residuals = np.empty_like(lengths_m)
     mu_all = np.full(n, INITIAL_DAMPING)
+    nu_all = np.full(n, 2.0)             # growth factor of the damping after a failed step
     active = np.arange(n)
     lengths, jac = _lengths_and_jacobian(manipulator, poses)
     res = lengths - lengths_m
@@ -202,33 +204,64 @@ def solve_batch(manipulator: Manipulator, lengths_m, strokes_m, starts,
         if not active.size:
             break
         cost = np.einsum('nm,nm->n', res, res)
-        mu = mu_all[active]
+        mu, nu = mu_all[active], nu_all[active]
         pending = np.arange(active.size)
         accepted = np.zeros(active.size, dtype=bool)
         while pending.size:
             rows = active[pending]
+            c, sv = coeff[pending], s[pending]
+            lam = mu[pending, None] * sv[:, :1] ** 2
+            denom = sv ** 2 + lam
+            z = -np.where(denom > 0, sv / np.where(denom > 0, denom, 1.0), 0.0) * c
             trial = poses[rows].copy()
-            trial[:, :6] += _damped_step(coeff[pending], s[pending], vt[pending], mu[pending])
+            trial[:, :6] += np.einsum('nkj,nk->nj', vt[pending], z)
             trial_res = inverse_kinematics(manipulator, trial).cable_lengths_m - lengths_m[rows]
-            better = np.einsum('nm,nm->n', trial_res, trial_res) < cost[pending]
+            actual = cost[pending] - np.einsum('nm,nm->n', trial_res, trial_res)
+            # the reduction the linear model predicts: |c|^2 - |c + s z|^2 (U basis)
+            predicted = np.sum(c ** 2 - (c + sv * z) ** 2, axis=-1)
+            better = actual > 0
+            good = pending[better]
             poses[rows[better]] = trial[better]
-            accepted[pending[better]] = True
-            mu[pending[better]] = np.maximum(mu[pending[better]] * 0.1, MIN_DAMPING)
+            accepted[good] = True
+            # Nielsen's update: a gain ratio rho near 1 lowers the damping up to threefold,
+            # one near 0 raises it (no tenfold see-saw between overshooting and creeping)
+            rho = actual[better] / np.maximum(predicted[better], np.finfo(float).tiny)
+            mu[good] = np.maximum(mu[good] * np.maximum(1 / 3, 1 - (2 * rho - 1) ** 3),
+                                  MIN_DAMPING)
+            nu[good] = 2.0
             pending = pending[~better]
-            mu[pending] *= 10.0
+            mu[pending] *= nu[pending]
+            nu[pending] *= 2.0
             give_up = mu[pending] > MAX_DAMPING
             stagnated[active[pending[give_up]]] = True
             pending = pending[~give_up]
+        nu_all[active] = nu
         mu_all[active] = mu
         active = active[accepted]
         iterations[active] += 1
         if active.size:
             lengths, jac = _lengths_and_jacobian(manipulator, poses[active])
             res = lengths - lengths_m[active]
-    # the same rotation with each angle in [-pi, pi)
-    poses[:, 3:6] = np.mod(poses[:, 3:6] + np.pi, 2 * np.pi) - np.pi
+    poses[:, 3:6] = canonical_angles(poses[:, 3:6])
     return BatchSolve(poses=poses, residuals_m=residuals, sigma_min=sigma_min,
                       iterations=iterations, converged=converged, stagnated=stagnated)
+
+
+def _wrap(angles: np.ndarray) -> np.ndarray:
+    return np.mod(angles + np.pi, 2 * np.pi) - np.pi
+
+
+def canonical_angles(phi: np.ndarray) -> np.ndarray:
+    """The same rotation R = Rx Ry Rz (..., 3) with phi_y in [-pi/2, pi/2] and phi_x, phi_z in
+    [-pi, pi) (rad), the range `pose.quaternion_to_euler_xyz` returns: a solve may cross to
+    the twin representation (phi_x + pi, pi - phi_y, phi_z + pi) of the same rotation."""
+    phi = _wrap(np.asarray(phi, dtype=float))
+    flip = np.abs(phi[..., 1]) > np.pi / 2
+    out = phi.copy()
+    out[..., 0] = np.where(flip, phi[..., 0] + np.pi, phi[..., 0])
+    out[..., 1] = np.where(flip, np.copysign(np.pi, phi[..., 1]) - phi[..., 1], phi[..., 1])
+    out[..., 2] = np.where(flip, phi[..., 2] + np.pi, phi[..., 2])
+    return _wrap(out)
 
 
 def fallback_starts(manipulator: Manipulator, stroke_m: float) -> np.ndarray:
@@ -267,7 +300,7 @@ def _check_input(manipulator: Manipulator, lengths_m, stroke_m, start):
         return f'cable length {int(np.flatnonzero(~np.isfinite(lengths))[0]) + 1} is not finite'
     if np.any(lengths <= 0):
         k = int(np.flatnonzero(lengths <= 0)[0])
-        return f'cable length {k + 1} is {lengths[k]!r} m (must be > 0)'
+        return f'cable length {k + 1} is {float(lengths[k])!r} m (must be > 0)'
     if not np.isfinite(stroke):
         return f'stroke {stroke!r} is not finite'
     low = manipulator.stroke_min_m - STROKE_RANGE_TOLERANCE_M
@@ -309,7 +342,7 @@ def forward_kinematics(manipulator: Manipulator, lengths_m, stroke_m, start=None
                             np.full(len(starts), stroke), starts, max_iterations)
         tried += len(starts)
         # prefer converged solves, then the smallest residual
-        score = np.where(solve.converged, 0.0, 1.0) * 1e300 + solve.residual_max_m
+        score = np.where(solve.converged, 0.0, 1.0) * 1e300 + solve.residual_rms_m
         k = int(np.argmin(score))
         candidate = _result(solve, k, tried, residual_tolerance_m)
         if best is None or _better(candidate, best):
@@ -322,7 +355,7 @@ def forward_kinematics(manipulator: Manipulator, lengths_m, stroke_m, start=None
 def _better(a: ForwardKinematicsResult, b: ForwardKinematicsResult) -> bool:
     if a.converged != b.converged:
         return a.converged
-    return a.residual_max_m < b.residual_max_m
+    return a.residual_rms_m < b.residual_rms_m          # the least-squares objective
 
 
 def _result(solve: BatchSolve, k: int, tried: int, tolerance: float) -> ForwardKinematicsResult:
