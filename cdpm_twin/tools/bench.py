@@ -30,6 +30,9 @@ across runs. Rows:
 5. recorder, every twin topic at 1 kHz: messages/s written and lost. Goal 0 lost.
 6. workspace sweep with every criterion: poses/s (workspace.sweep_workspace, numpy) and the
    fast batch check on the same poses.
+7. forward kinematics of one set of measured lengths, warm-started 1-5 cm / 0.02 rad off,
+   time per call (median): `forward_kinematics.forward_kinematics` against scipy's
+   least_squares (MINPACK LM) with the same analytic Jacobian on the same lengths and starts.
 
 --quick (CI smoke test): short runs, about 40-60 s with a warm numba cache; the first run on a
 machine also compiles fast_check (~20 s; `compile_s` in the JSON) and motion.py's kernels.
@@ -55,7 +58,7 @@ import time
 import numpy as np
 
 SAFE_POSE = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 3.0])
-ROWS = ('1', '2', '3', '4', '5', '6')
+ROWS = ('1', '2', '3', '4', '5', '6', '7')
 TITLES = {
     '1': 'full safety check of one pose (time per call)',
     '2': 'batched full check, one core (poses/s)',
@@ -63,6 +66,7 @@ TITLES = {
     '4': 'end to end DDS at 1 kHz: command -> approved setpoint (latency, lost)',
     '5': 'recorder, every twin topic at 1 kHz (messages/s written, lost)',
     '6': 'workspace sweep with every criterion (poses/s)',
+    '7': 'forward kinematics from measured lengths, warm start (time per call)',
 }
 GOALS = {
     '1': '<= 20 us',
@@ -71,6 +75,7 @@ GOALS = {
     '4': 'p99 <= 2 ms, 0 lost, twin p99 <= 1.25x bare',
     '5': '0 lost',
     '6': 'report',
+    '7': 'report',
 }
 PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -279,6 +284,58 @@ def row1(ctx) -> dict:
                     'per_repetition_medians_us': medians,
                     'cpu_time_us_per_call_mean_median': {k: _median(v)
                                                          for k, v in cpu_us.items()}},
+    }
+
+
+def row7(ctx) -> dict:
+    """Forward kinematics per call against scipy least_squares on the same lengths/starts."""
+    from scipy.optimize import least_squares
+
+    from ..model.forward_kinematics import forward_kinematics
+    from ..model.kinematics import inverse_kinematics, jacobian_pose
+    manip, s = ctx['manipulator'], ctx['s']
+    rng = np.random.default_rng(12)
+    poses = random_poses(64, seed=12)
+    poses[:, 3:6] *= 0.5                               # +-0.3 rad
+    starts = poses.copy()
+    starts[:, :3] += rng.choice([-1.0, 1.0], (64, 3)) * rng.uniform(0.01, 0.05, (64, 3))
+    starts[:, 3:6] += rng.choice([-1.0, 1.0], (64, 3)) * 0.02
+    lengths = inverse_kinematics(manip, poses).cable_lengths_m
+    cases = list(zip(lengths, poses[:, 6], starts))
+    m = manip.cable_count
+
+    def ours(case):
+        return forward_kinematics(manip, case[0], case[1], case[2])
+
+    def scipy_lm(case):
+        length, stroke, start = case
+
+        def fun(x6):
+            return inverse_kinematics(manip, np.r_[x6, stroke]).cable_lengths_m - length
+
+        def jac(x6):
+            return jacobian_pose(manip, np.r_[x6, stroke])[:m, :6]
+        return least_squares(fun, start[:6], jac=jac, method='lm', xtol=1e-12, ftol=1e-12)
+
+    worst = {'ours': max(float(np.max(np.abs(ours(c).pose - p))) for c, p in zip(cases, poses)),
+             'scipy': max(float(np.max(np.abs(scipy_lm(c).x - p[:6])))
+                          for c, p in zip(cases, poses))}
+    calls = max(s.baseline_calls, 64)
+    medians = _interleaved({
+        'ours': lambda: np.median(_per_call_us(ours, cases, calls)),
+        'scipy': lambda: np.median(_per_call_us(scipy_lm, cases, calls)),
+    }, s.repeat)
+    fk_us, scipy_us = _median(medians['ours']), _median(medians['scipy'])
+    return {
+        'figures': {'forward_kinematics_us_median': fk_us,
+                    'forward_kinematics_max_pose_error': worst['ours']},
+        'baseline': {'scipy_least_squares_lm_us_median': scipy_us,
+                     'scipy_max_pose_error': worst['scipy']},
+        'speedup_vs_baseline': scipy_us / fk_us,
+        'meets_goal': True,
+        'details': {'calls_per_repetition': calls, 'repetitions': s.repeat,
+                    'poses': '64 of random_poses (angles halved), starts 1-5 cm, 0.02 rad off',
+                    'per_repetition_medians_us': medians},
     }
 
 
@@ -1097,7 +1154,8 @@ def run(quick: bool = False, repeat: int | None = None, rows=ROWS) -> dict:
               'quick': quick, 'repeat': settings.repeat, 'machine': machine_info(),
               'compile_s': compile_s, 'rows': {}, 'goals': GOALS, 'titles': TITLES,
               'started_unix': time.time()}
-    functions = {'1': row1, '2': row2, '3': row3, '4': row4, '5': row5, '6': row6}
+    functions = {'1': row1, '2': row2, '3': row3, '4': row4, '5': row5, '6': row6,
+                 '7': row7}
     for key in rows:
         start = time.perf_counter()
         try:
