@@ -211,3 +211,152 @@ def test_malformed_rejection_notice_is_rejected_with_its_reason():
         assert caught.value.reason.startswith('rejection notice: ')
     assert notice_stamp(_notice(**{**good, 'topic': 'x'})) == '1.000000002'
     assert notice_stamp(_notice(**{**good, 'stamp': 'soon'})) == ''
+
+
+# -- input-handling defects: size bounds, linear validation, control characters ---------------
+from cdpm_twin.nodes import messages as messages_module  # noqa: E402
+
+
+class CountingName(str):
+    """A name that counts the comparisons and hashes the validation spends on it."""
+    operations = 0
+
+    def __eq__(self, other):
+        CountingName.operations += 1
+        return str.__eq__(self, other)
+
+    def __hash__(self):
+        CountingName.operations += 1
+        return str.__hash__(self)
+
+
+def validation_operations(names):
+    CountingName.operations = 0
+    msg = command(name=[CountingName(n) for n in names], position=[0.0] * len(names),
+                  velocity=[])
+    with pytest.raises(MalformedCommand) as info:
+        parse_pose_joint_state(msg, 'world')
+    return CountingName.operations, info.value.reason
+
+
+def test_oversize_names_are_rejected_before_any_work():
+    names = ['x'] * 100_000
+    operations, why = validation_operations(names)
+    assert why == (f'name has 100000 entries (at most {messages_module.COMMAND_MAX_ENTRIES}; '
+                   'a 7-DOF command has 7)')
+    assert operations == 0                     # not one name looked at
+    for field in ('position', 'velocity', 'effort'):
+        assert reason(command(**{field: [0.0] * 100_000})).startswith(
+            f'{field} has 100000 entries (at most')
+    # the bound leaves a slightly wrong command its precise reason
+    assert reason(command(name=list(POSE_NAMES) + ['w'], position=[0.0] * 8,
+                          velocity=[])).startswith("unknown name(s) 'w'")
+
+
+def test_name_validation_is_linear(monkeypatch):
+    # below the size bound the work per name is constant: raise the bound to see it at scale
+    monkeypatch.setattr(messages_module, 'COMMAND_MAX_ENTRIES', 10**6)
+    costs = {}
+    for n in (1_000, 10_000):
+        # the quadratic case of old: every name a duplicate of a known one
+        names = list(POSE_NAMES) + ['x'] * (n - len(POSE_NAMES))
+        costs[n], why = validation_operations(names)
+        assert why == "duplicate name(s) 'x'"
+    print(f'operations: {costs}')
+    # names.count() in a loop made this ratio ~100 (10x the names, 100x the work)
+    assert costs[10_000] / costs[1_000] < 12
+    assert costs[10_000] < 10 * 10_000
+
+
+@pytest.mark.parametrize('frame, what', [('world\0evil', 'a NUL byte'),
+                                         ('world\nINFO forged', "the control character '\\n'"),
+                                         ('world\x1b[2J', "the control character '\\x1b'")])
+def test_control_characters_in_frame_id_are_rejected(frame, what):
+    for msg in (command(frame_id=frame), pose_stamped_with_frame(frame)):
+        parse = (parse_pose_joint_state if hasattr(msg, 'name')
+                 else lambda m, f: parse_pose_stamped(m, f, 3.0))
+        with pytest.raises(MalformedCommand) as info:
+            parse(msg, 'world')
+        why = info.value.reason
+        assert why.startswith('header.frame_id ') and f'contains {what}' in why
+        assert why.isprintable() and len(why) < 160      # escaped and bounded
+
+
+def pose_stamped_with_frame(frame):
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
+def test_control_characters_and_long_names_are_rejected():
+    names = list(POSE_NAMES)
+    names[2] = 'z\0evil'
+    assert reason(command(name=names)) == ("name 3 'z\\x00evil' contains a NUL byte "
+                                           '(only printable characters are allowed)')
+    names[2] = 'z\t'
+    assert "name 3 'z\\t' contains the control character '\\t'" in reason(command(name=names))
+    names[2] = 'z' * 100_000
+    assert reason(command(name=names)) == (
+        f'name 3 has 100000 characters (at most {messages_module.COMMAND_MAX_NAME_CHARS})')
+    assert reason(command(frame_id='w' * 100_000)) == (
+        f'header.frame_id has 100000 characters (at most {messages_module.FRAME_ID_MAX_CHARS})')
+
+
+# -- the serialised screen: what rclpy's deserialisation would hide ---------------------------
+def cdr(msg):
+    from cdpm_twin.bag_io.cdr import serialize
+    return serialize(msg)
+
+
+def screen_reason(data, has_names=True):
+    with pytest.raises(MalformedCommand) as info:
+        messages_module.screen_serialized_command(data, has_names)
+    return info.value
+
+
+def test_nul_in_frame_id_on_the_wire_is_caught_before_deserialisation():
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+    # rclpy cuts a NUL when it serialises, so put one on the wire by hand
+    data = cdr(command(frame_id='worldXevil')).replace(b'worldXevil', b'world\0evil')
+    # the hazard: deserialised, the frame reads 'world' and the command would pass
+    hidden = deserialize_message(data, JointState)
+    assert hidden.header.frame_id == 'world'
+    assert parse_pose_joint_state(hidden, 'world').stamp == (7, 42)
+    error = screen_reason(data)
+    assert error.reason == ("header.frame_id 'world\\x00evil' contains a NUL byte (only "
+                            'printable characters are allowed)')
+    assert error.stamp == (7, 42)
+    assert messages_module.stamp_text(messages_module.error_stamp(error)) == '7.000000042'
+    # the same for a PoseStamped and for a name
+    pose = cdr(pose_stamped_with_frame('worldXevil')).replace(b'worldXevil', b'world\0evil')
+    assert 'contains a NUL byte' in screen_reason(pose, has_names=False).reason
+    names = list(POSE_NAMES)
+    names[6] = 's23\x01evil'
+    data = cdr(command(name=names)).replace(b's23\x01evil', b's23\0evil')
+    assert deserialize_message(data, JointState).name[6] == 's23'
+    assert screen_reason(data).reason.startswith("name 7 's23\\x00evil' contains a NUL byte")
+
+
+def test_serialised_screen_bounds_and_passes_good_commands():
+    good = cdr(command())
+    assert len(good) < 400
+    messages_module.screen_serialized_command(good, True)          # no exception
+    messages_module.screen_serialized_command(cdr(pose_stamped_with_frame('world')), False)
+    big = cdr(command(name=['x'] * 100_000, position=[], velocity=[]))
+    error = screen_reason(big)
+    assert error.reason.startswith(f'message of {len(big)} bytes (at most '
+                                   f'{messages_module.COMMAND_MAX_BYTES}')
+    assert error.stamp == (7, 42)
+    # 33 names fit in the bytes but not in the name bound
+    error = screen_reason(cdr(command(name=['x'] * 33, position=[], velocity=[])))
+    assert error.reason.startswith('name has 33 entries (at most 32')
+    # the largest command the field bounds admit fits in COMMAND_MAX_BYTES
+    most = command(name=['n' * messages_module.COMMAND_MAX_NAME_CHARS] * 32,
+                   position=[0.0] * 32, velocity=[0.0] * 32, effort=[0.0] * 32,
+                   frame_id='f' * messages_module.FRAME_ID_MAX_CHARS)
+    assert len(cdr(most)) <= messages_module.COMMAND_MAX_BYTES
+    messages_module.screen_serialized_command(cdr(most), True)
+    for broken in (b'', b'\x00\x01\x00\x00', good[:14], b'\x07\x07' + good[2:]):
+        assert screen_reason(broken).reason

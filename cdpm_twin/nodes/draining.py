@@ -36,6 +36,7 @@ from rclpy.event_handler import QoSSubscriptionEventType, UnsupportedEventTypeEr
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 
 # The QoS of a draining subscription: reliable (only reliable writers match, so every loss is
 # the writer's, and DDS reports it) and a reader queue so deep that it never overflows (that
@@ -84,7 +85,14 @@ class DrainingSubscription:
     def __init__(self, node: Node, msg_type, topic: str, handler, qos=RECEIVE_QOS,
                  keep_newest: int = BACKLOG_KEEP_NEWEST, budget_s: float = BACKLOG_BUDGET_S,
                  resume_period_s: float = 0.02,
-                 yield_to: 'DrainingSubscription | None' = None):
+                 yield_to: 'DrainingSubscription | None' = None,
+                 screen=None, on_screened=None):
+        """screen(data: bytes) / on_screened(error): with `screen`, messages are taken
+        serialised and screened before they are deserialised (messages.
+        screen_serialized_command: an oversize message costs no deserialisation, a NUL byte
+        in a string is seen before the C layer cuts the string there); one that fails goes
+        to on_screened(MalformedCommand) instead of `handler`. Costs a deserialize_message
+        per handled message (~35 us, see above)."""
         self.received = 0
         self.overload = 0
         self.lost = 0
@@ -98,7 +106,9 @@ class DrainingSubscription:
         self._budget_s = float(budget_s)
         self._queue = collections.deque(maxlen=int(keep_newest))
         self._paused = False                    # budget used up: the timer resumes (_work)
-        self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos)
+        self._screen, self._on_screened = screen, on_screened
+        self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos,
+                                                     raw=screen is not None)
         # The message_lost event is taken by this subscription's timer, not by the executor:
         # with it as an executor event (SubscriptionEventCallbacks) the EventsExecutor of rclpy
         # 7.1.6 missed some of the last losses of a flood, and a node sometimes stopped running
@@ -178,6 +188,25 @@ class DrainingSubscription:
             return
         self._work()
 
+    def _handle(self, msg) -> None:
+        if self._screen is None:
+            self._handler(msg)
+            return
+        from .messages import MalformedCommand
+        try:
+            self._screen(msg)
+        except MalformedCommand as error:
+            self._on_screened(error)
+            return
+        try:
+            msg = deserialize_message(msg, self.subscription.msg_type)
+        except Exception as error:  # noqa: BLE001 - rclpy raises RMWError for bad CDR
+            self._on_screened(MalformedCommand(
+                f'does not deserialise as {self.subscription.msg_type.__name__} '
+                f'({type(error).__name__})'))
+            return
+        self._handler(msg)
+
     def _work(self) -> None:
         other = self._yield_to
         if other is not None and other.waiting:
@@ -192,7 +221,7 @@ class DrainingSubscription:
         self._take_backlog()
         queue = self._queue
         while queue:
-            self._handler(queue.popleft())
+            self._handle(queue.popleft())
             if time.monotonic() > deadline:
                 self._paused = True
                 return

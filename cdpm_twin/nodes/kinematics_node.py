@@ -44,8 +44,10 @@ from ..model.fast_check import FastChecker
 from ..model.safety import load_thresholds
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .node_runner import StartupError, spin_node
-from .messages import (REJECTION_TOPIC, MalformedCommand, PoseCommand, parse_pose_joint_state,
-                       parse_pose_stamped, pose_message, rejection_notice, setpoint_message)
+from .messages import (REJECTION_TOPIC, MalformedCommand, PoseCommand, error_stamp,
+                       parse_pose_joint_state, parse_pose_stamped, pose_message,
+                       rejection_notice, screen_joint_state, screen_pose_stamped,
+                       setpoint_message)
 
 NODE_NAME = 'kinematics_node'
 STATUS_NAME = 'cdpm_twin/kinematics_node: commands'
@@ -89,9 +91,14 @@ class KinematicsNode(Node):
                                                     REJECTION_QOS)
         self._commands = [
             DrainingSubscription(self, JointState, 'pose_command', self._on_pose_command,
-                                 RECEIVE_QOS),
+                                 RECEIVE_QOS, screen=screen_joint_state,
+                                 on_screened=lambda e: self._drop('pose_command',
+                                                                  error_stamp(e), e)),
             DrainingSubscription(self, PoseStamped, 'pose_command_6dof',
-                                 self._on_pose_command_6dof, RECEIVE_QOS)]
+                                 self._on_pose_command_6dof, RECEIVE_QOS,
+                                 screen=screen_pose_stamped,
+                                 on_screened=lambda e: self._drop('pose_command_6dof',
+                                                                  error_stamp(e), e))]
         self._diagnostics_due_s = self._diagnostics_period_s * DIAGNOSTICS_TIMER_FACTOR
         self.create_timer(self._diagnostics_due_s, self._publish_diagnostics)
         self.get_logger().info(

@@ -46,10 +46,12 @@ NANOSECONDS_PER_SECOND = 1_000_000_000
 
 
 class MalformedCommand(ValueError):
-    """A command that cannot be interpreted; `reason` says what is wrong (one line)."""
+    """A command that cannot be interpreted; `reason` says what is wrong (one line); `stamp`
+    (sec, nanosec) is the command's stamp where the check that failed read it, else None."""
 
-    def __init__(self, reason: str):
+    def __init__(self, reason: str, stamp: Optional[tuple[int, int]] = None):
         self.reason = reason
+        self.stamp = stamp
         super().__init__(reason)
 
 
@@ -83,9 +85,22 @@ def actuator_names(cable_count: int) -> tuple[str, ...]:
     return tuple(f'winch_{i}' for i in range(1, cable_count + 1)) + (PRISMATIC_NAME,)
 
 
+def _check_text(text: str, field: str, max_chars: int) -> None:
+    """A client string (name, frame id) must be one short printable line: a NUL would be cut
+    by the C layers (`world\\0evil` read as `world`), other control characters forge logs."""
+    if len(text) > max_chars:
+        raise MalformedCommand(f'{field} has {len(text)} characters (at most {max_chars})')
+    if not text.isprintable():
+        bad = next(c for c in text if not c.isprintable())
+        what = 'a NUL byte' if bad == '\0' else f'the control character {bad!r}'
+        raise MalformedCommand(f'{field} {client_text(text)} contains {what} '
+                               '(only printable characters are allowed)')
+
+
 def _check_header(header, frame_id: str) -> tuple[int, int]:
     if not header.frame_id:
         raise MalformedCommand(f'header.frame_id is empty (expected {frame_id!r})')
+    _check_text(header.frame_id, 'header.frame_id', FRAME_ID_MAX_CHARS)
     if header.frame_id != frame_id:
         raise MalformedCommand(
             f'header.frame_id {client_text(header.frame_id)} is not the configured frame '
@@ -110,6 +125,18 @@ def _first_non_finite(values: np.ndarray, labels: Sequence[str], field: str) -> 
 # newline in a frame id would forge a log line, a 3000-character name would flood the verdict.
 CLIENT_TEXT_MAX_CHARS = 40   # one quoted client string, quotes and escapes included
 CLIENT_NAMES_MAX = 4         # names listed in one reason; the rest are counted
+
+# Size bounds, checked before any other work on a command (a client that sends 100,000 names
+# must cost the node no more than one that sends 8). A 7-DOF command has 7 names and 7 (or 0)
+# values per column; the bounds leave room for a slightly wrong command to be answered with
+# its precise fault (an unknown 8th name, a duplicate) rather than only "too many".
+COMMAND_MAX_ENTRIES = 32         # names, and values per position / velocity / effort
+COMMAND_MAX_NAME_CHARS = 64      # one name ('phi_x' has 5)
+FRAME_ID_MAX_CHARS = 256         # header.frame_id (a ROS frame name; 'world' has 5)
+# The CDR size of the largest JointState those bounds admit (a frame id of 256 and 32 names of
+# 64 characters, 3 full columns: 3,376 bytes), rounded up: a serialised command above it is
+# rejected before it is deserialised (`screen_serialized_command`).
+COMMAND_MAX_BYTES = 8192
 
 
 def client_text(text: str, limit: int = CLIENT_TEXT_MAX_CHARS) -> str:
@@ -137,6 +164,7 @@ def _quoted(names) -> str:
 
 
 _POSE_NAME_LIST = list(POSE_NAMES)
+_POSE_INDEX = {name: k for k, name in enumerate(POSE_NAMES)}
 
 
 def _check_columns(msg: JointState, names: list, position: np.ndarray,
@@ -155,14 +183,26 @@ def _check_columns(msg: JointState, names: list, position: np.ndarray,
     _first_non_finite(velocity, names, 'velocity')
 
 
+def _check_sizes(msg: JointState) -> None:
+    """The size bounds, before anything else: len() of the message's lists only."""
+    for field in ('name', 'position', 'velocity', 'effort'):
+        count = len(getattr(msg, field))
+        if count > COMMAND_MAX_ENTRIES:
+            raise MalformedCommand(f'{field} has {count} entries (at most '
+                                   f'{COMMAND_MAX_ENTRIES}; a 7-DOF command has 7)')
+
+
 def parse_pose_joint_state(msg: JointState, frame_id: str) -> PoseCommand:
     """Validate a 7-DOF JointState command and return it in `POSE_NAMES` order.
 
-    Checks, in this order (the first failure is the reason): header.frame_id == frame_id
-    (empty is rejected), stamp nanosec < 1e9, names (no unknown, no duplicate, none missing),
-    position one per name, velocity empty or one per name, effort empty, position and
-    velocity finite.
+    Checks, in this order (the first failure is the reason): at most `COMMAND_MAX_ENTRIES`
+    names and values per column, header.frame_id == frame_id (empty, longer than
+    `FRAME_ID_MAX_CHARS` or with control characters is rejected), stamp nanosec < 1e9, names
+    (at most `COMMAND_MAX_NAME_CHARS` printable characters each, no unknown, no duplicate,
+    none missing), position one per name, velocity empty or one per name, effort empty,
+    position and velocity finite. The cost is linear in the message's size.
     """
+    _check_sizes(msg)
     stamp = _check_header(msg.header, frame_id)
     names = list(msg.name)
     if names == _POSE_NAME_LIST:       # the usual order: nothing unknown, missing or repeated
@@ -171,22 +211,102 @@ def parse_pose_joint_state(msg: JointState, frame_id: str) -> PoseCommand:
         _check_columns(msg, names, position, velocity)
         return PoseCommand(pose=position, pose_rate=velocity if velocity.size else None,
                            stamp=stamp, frame_id=frame_id)
-    unknown = [n for n in names if n not in POSE_NAMES]
+    for k, name in enumerate(names):
+        _check_text(name, f'name {k + 1}', COMMAND_MAX_NAME_CHARS)
+    unknown = [n for n in names if n not in _POSE_INDEX]
     if unknown:
         raise MalformedCommand(
             f'unknown name(s) {_quoted(unknown)} (expected {", ".join(POSE_NAMES)})')
-    duplicate = sorted({n for n in names if names.count(n) > 1}, key=POSE_NAMES.index)
-    if duplicate:
-        raise MalformedCommand(f'duplicate name(s) {_quoted(duplicate)}')
-    missing = [n for n in POSE_NAMES if n not in names]
+    # one pass: where each pose name first occurs, and which occur again
+    where: dict = {}
+    repeated = set()
+    for k, name in enumerate(names):
+        if name in where:
+            repeated.add(name)
+        else:
+            where[name] = k
+    if repeated:
+        raise MalformedCommand(
+            f'duplicate name(s) {_quoted(sorted(repeated, key=_POSE_INDEX.__getitem__))}')
+    missing = [n for n in POSE_NAMES if n not in where]
     if missing:
         raise MalformedCommand(f'missing name(s) {_quoted(missing)}')
     position = np.asarray(msg.position, dtype=float)
     velocity = np.asarray(msg.velocity, dtype=float)
     _check_columns(msg, names, position, velocity)
-    order = [names.index(n) for n in POSE_NAMES]
+    order = [where[n] for n in POSE_NAMES]
     return PoseCommand(pose=position[order], pose_rate=velocity[order] if velocity.size else None,
                        stamp=stamp, frame_id=frame_id)
+
+
+# -- serialised commands: what deserialisation would hide -------------------------------------
+def screen_serialized_command(data: bytes, has_names: bool) -> None:
+    """Check a serialised command (CDR bytes of a JointState if `has_names`, else of a
+    PoseStamped) for what no check of the deserialised message can see, before it is
+    deserialised; raises MalformedCommand with the command's stamp.
+
+    - more than `COMMAND_MAX_BYTES` bytes (nothing is read but the stamp);
+    - a NUL byte inside header.frame_id or a name: rclpy's C layer ends the string there, so
+      `world\\0evil` on the wire would reach the parser as `world` and pass;
+    - more than `COMMAND_MAX_ENTRIES` names (read before any name is).
+    Cost: O(1) for an oversize message, else linear in its (bounded) size. Everything else
+    (control characters, lengths, names, values) is `parse_pose_joint_state`'s job.
+    """
+    data = memoryview(data)
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        raise MalformedCommand(f'not a CDR-encoded message ({len(data)} bytes)')
+    order = 'little' if data[1] == 1 else 'big'
+    stamp = (int.from_bytes(data[4:8], order, signed=True), int.from_bytes(data[8:12], order))
+    if len(data) > COMMAND_MAX_BYTES:
+        raise MalformedCommand(f'message of {len(data)} bytes (at most {COMMAND_MAX_BYTES}; '
+                               'a 7-DOF command needs about 300)', stamp)
+    pos = 12
+
+    def u32() -> int:
+        nonlocal pos
+        pos += -(pos - 4) % 4                        # CDR alignment, from after the header
+        if pos + 4 > len(data):
+            raise MalformedCommand('message ends inside a length field', stamp)
+        value = int.from_bytes(data[pos:pos + 4], order)
+        pos += 4
+        return value
+
+    def string(field: str) -> None:
+        nonlocal pos
+        size = u32()                                 # bytes, the terminating NUL included
+        if size < 1 or pos + size > len(data) or data[pos + size - 1] != 0:
+            raise MalformedCommand(f'{field} is not a terminated string', stamp)
+        text = bytes(data[pos:pos + size - 1])
+        pos += size
+        if b'\0' in text:
+            shown = client_text(text.decode('utf-8', errors='replace'))
+            raise MalformedCommand(f'{field} {shown} contains a NUL byte (only printable '
+                                   'characters are allowed)', stamp)
+
+    string('header.frame_id')
+    if has_names:
+        count = u32()
+        if count > COMMAND_MAX_ENTRIES:
+            raise MalformedCommand(f'name has {count} entries (at most {COMMAND_MAX_ENTRIES}; '
+                                   'a 7-DOF command has 7)', stamp)
+        for k in range(count):
+            string(f'name {k + 1}')
+
+
+def screen_joint_state(data: bytes) -> None:
+    """`screen_serialized_command` of a JointState (DrainingSubscription's `screen`)."""
+    screen_serialized_command(data, True)
+
+
+def screen_pose_stamped(data: bytes) -> None:
+    """`screen_serialized_command` of a PoseStamped."""
+    screen_serialized_command(data, False)
+
+
+def error_stamp(error: MalformedCommand) -> Time:
+    """The stamp of a screened-out command as a Time message (0.0 where it had none)."""
+    sec, nanosec = error.stamp or (0, 0)
+    return Time(sec=sec, nanosec=nanosec % NANOSECONDS_PER_SECOND)
 
 
 def parse_pose_stamped(msg: PoseStamped, frame_id: str, stroke_m: float = 0.0) -> PoseCommand:

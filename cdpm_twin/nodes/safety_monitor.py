@@ -64,7 +64,8 @@ from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .markers import safety_markers
 from .node_runner import StartupError, spin_node
-from .messages import (REJECTION_TOPIC, MalformedCommand, notice_stamp, parse_pose_joint_state,
+from .messages import (REJECTION_TOPIC, MalformedCommand, error_stamp, notice_stamp,
+                       parse_pose_joint_state, screen_joint_state,
                        parse_rejection_notice, setpoint_message, stamp_text)
 
 NODE_NAME = 'safety_monitor'
@@ -274,8 +275,10 @@ class SafetyMonitor(Node):
         # takes its DDS backlog itself: commands that do not fit are counted (unchecked_overload)
         # and never approved; the next checked one is checked as the motion from the last
         # approved pose, so skipping commands skips no part of the path
-        self._pose_sub = DrainingSubscription(self, JointState, 'pose_to_check',
-                                              self._on_pose_to_check, RECEIVE_QOS)
+        self._pose_sub = DrainingSubscription(
+            self, JointState, 'pose_to_check', self._on_pose_to_check, RECEIVE_QOS,
+            screen=screen_joint_state, on_screened=lambda e: self._reject(
+                'pose_to_check', stamp_text(error_stamp(e)), e.reason))
         # the kinematics node's notices of malformed commands, for 'rejected' verdicts, after
         # the checks (yield_to): what does not fit is counted (rejection_notices_dropped) and
         # gets no verdict here (such a command was never forwarded, let alone approved)
