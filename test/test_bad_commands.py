@@ -60,8 +60,33 @@ def pose_stamped(stamp, q=GOOD_QUATERNION, frame='world', position=GOOD_6DOF_POS
     return msg
 
 
-# (id, topic, builder(stamp) -> message, expected words of the reason)
+def wire_nul(msg, text):
+    """The CDR bytes of msg with the 'X' in `text` (a frame id or name) made a NUL byte: rclpy
+    cuts a NUL when it serialises, so a client that wants one on the wire writes bytes."""
+    from cdpm_twin.bag_io.cdr import serialize
+    return serialize(msg).replace(text.encode(), text.replace('X', '\0').encode())
+
+
+# (id, topic, builder(stamp) -> message or CDR bytes, expected words of the reason)
 BAD_COMMANDS = [
+    # oversize: rejected before deserialisation (the byte bound), by the node and the monitor
+    ('names_100k', 'pose_command', lambda s: joint_state(
+        s, name=['x'] * 100_000, position=[], velocity=[]), 'bytes (at most 8192'),
+    ('names_100k_to_check', 'pose_to_check', lambda s: joint_state(
+        s, name=['x'] * 100_000, position=[], velocity=[]), 'bytes (at most 8192'),
+    # a NUL on the wire, which deserialisation would cut to a valid 'world' / 's23'
+    ('nul_frame', 'pose_command', lambda s: wire_nul(joint_state(s, frame_id='worldXevil'),
+                                                     'worldXevil'),
+     "header.frame_id 'world\\x00evil' contains a NUL byte"),
+    ('nul_frame_6dof', 'pose_command_6dof', lambda s: wire_nul(
+        pose_stamped(s, frame='worldXevil'), 'worldXevil'),
+     "header.frame_id 'world\\x00evil' contains a NUL byte"),
+    ('nul_frame_to_check', 'pose_to_check', lambda s: wire_nul(
+        joint_state(s, frame_id='worldXevil'), 'worldXevil'),
+     "header.frame_id 'world\\x00evil' contains a NUL byte"),
+    ('nul_name', 'pose_command', lambda s: wire_nul(joint_state(
+        s, name=['x', 'y', 'z', 'phi_x', 'phi_y', 'phi_z', 's23Xevil']), 's23Xevil'),
+     "name 7 's23\\x00evil' contains a NUL byte"),
     ('nan', 'pose_command', lambda s: joint_state(
         s, position=[5.0, math.nan, 4.5, 0.0, 0.0, 0.0, 2.5]), "position of 'y' is nan"),
     ('inf', 'pose_command', lambda s: joint_state(
