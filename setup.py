@@ -44,6 +44,7 @@ setup(
             'replay = cdpm_twin.nodes.replay:main',
             'bringup = cdpm_twin.nodes.bringup:main',
             'twin_container = cdpm_twin.nodes.twin_container:main',
+            'sim_robot = cdpm_twin.nodes.sim_robot:main',
             'cdpm-twin = cdpm_twin.cli:main',
         ],
     },
