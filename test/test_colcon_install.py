@@ -16,7 +16,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NODE_EXECUTABLES = {'kinematics_node': 'kinematics_node', 'safety_monitor': 'safety_monitor',
                     'recorder': 'recorder'}
 ALL_EXECUTABLES = ('kinematics_node', 'safety_monitor', 'recorder', 'replay', 'bringup',
-                   'twin_container', 'cdpm-twin')
+                   'twin_container', 'sim_robot', 'cdpm-twin')
 
 
 @pytest.fixture(scope='module')
