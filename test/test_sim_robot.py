@@ -341,3 +341,12 @@ def test_chain_pose_command_gate_sim_robot(tmp_path):
             probe.close()
         twin.close()
         assert stop_process(sim_proc) == 0, read_log(sim_proc)
+
+
+def test_setpoint_subscription_has_the_monitors_publisher_qos():
+    """sim_robot keeps its own copy (importing the monitor would load the compiled checks)."""
+    from cdpm_twin.nodes import safety_monitor, sim_robot
+    assert sim_robot.SETPOINT_QOS == safety_monitor.STREAM_QOS
+    assert sim_robot.APPROVED_TOPIC == safety_monitor.APPROVED_TOPIC
+    from rclpy.qos import QoSProfile
+    assert sim_robot.SETPOINT_QOS != QoSProfile(depth=10)          # the comparison is real
