@@ -48,3 +48,8 @@
         mass: 0.0
         centre_of_mass: [0.0, 0.0, 0.0]
       gravity: [0.0, 0.0, -9.81]
+      rate_limits:             # the actuators' limits the safety monitor enforces
+        cable_speed_max: 2.5   # m/s, assumed: above the thesis trajectories' 1.6 m/s at 100 Hz
+        stroke_speed_max: 2.5  # m/s, assumed: above trajectory a's 2.0 m/s at 100 Hz
+        cable_accel_max: 20.0  # m/s^2, assumed
+        stroke_accel_max: 20.0 # m/s^2, assumed

@@ -14,6 +14,10 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
 os.environ.setdefault('ROS_LOG_DIR', os.path.join(tempfile.gettempdir(), 'cdpm_twin_ros_log'))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+# every process of the tests with the suite's 1 s DDS participant lease (node_runner sets it
+# for the nodes too): a killed process is dropped by its peers within ~1 s, not 20 s
+os.environ.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE', os.path.join(
+    os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'params', 'fastdds_profile.xml'))
 # ament_index_python (ros2 run's lookup) needs the venv in AMENT_PREFIX_PATH.
 _prefix = os.environ.get('AMENT_PREFIX_PATH', '')
 if sys.prefix not in _prefix.split(os.pathsep):

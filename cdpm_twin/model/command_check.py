@@ -5,11 +5,13 @@ to it from the last approved pose (`motion.MotionChecker`: no tunnelling).
     checker = CommandChecker(manipulator, thresholds)
     verdict = checker.check(pose)     # safe -> pose becomes the last approved pose
 
-The first command after start-up (no approved pose yet) is checked as a pose only; every
-later one also along the straight-line motion X(t) = (1 - t) X_approved + t X, t in [0, 1],
-with the guarantee of `motion` (safe is proven for limits, collision and both singularities;
-wrench feasibility is checked at the end pose). A vetoed command leaves the last approved
-pose unchanged, so the next command is checked from there. Poses in m and rad (`pose`).
+Every command is checked along the straight-line motion X(t) = (1 - t) X_start + t X,
+t in [0, 1], with the guarantee of `motion` (safe is proven for limits, collision and both
+singularities; wrench feasibility is checked at the end pose). X_start is the last approved
+pose, or the pose the caller gives (the robot's measured pose); with neither the start pose is
+unknown and nothing is approved (criterion 'start_pose_unknown'). A vetoed command leaves the
+last approved pose unchanged, so the next command is checked from there. Poses in m and rad
+(`pose`).
 """
 from __future__ import annotations
 
@@ -35,11 +37,17 @@ class CommandVerdict:
     motion: MotionCheck | None       # the motion check (None: first command, or end unsafe)
     manipulator: Manipulator
     thresholds: SafetyThresholds
+    start_source: str = 'approved'   # 'approved', 'given' (e.g. measured) or 'unknown'
     _report: SafetyReport | None = None
 
     @property
+    def start_unknown(self) -> bool:
+        return self.start_source == 'unknown'
+
+    @property
     def safe(self) -> bool:
-        return bool(self.fast.safe) and (self.motion is None or bool(self.motion.safe))
+        return (bool(self.fast.safe) and not self.start_unknown
+                and (self.motion is None or bool(self.motion.safe)))
 
     def report(self) -> SafetyReport:
         """The numpy `check_poses` report of the end pose (reasons, closest points for the
@@ -51,6 +59,9 @@ class CommandVerdict:
     def reasons(self) -> list[dict]:
         """Every failed criterion with its figures (`SafetyReport.reasons`); a motion veto is
         one reason with `figures.along_motion` true, the t and the pose where it first fails."""
+        if self.start_unknown:
+            return [dict(START_POSE_UNKNOWN_REASON)] + (
+                [] if self.fast.safe else self.report().reasons())
         if not self.fast.safe:
             return self.report().reasons()
         if self.motion is not None and not self.motion.safe:
@@ -83,6 +94,13 @@ class CommandVerdict:
         return self.fast.actuator_positions[:-1]
 
 
+START_POSE_UNKNOWN_REASON = {
+    'criterion': 'start_pose_unknown',
+    'message': 'start pose unknown: no measured state, no last approved pose and no '
+               'commissioning pose (msg_docs/safety_monitor.md, commissioning)',
+    'figures': {}}
+
+
 class CommandChecker:
     """Checks a stream of commands; keeps the last approved pose. Not thread-safe."""
 
@@ -93,6 +111,12 @@ class CommandChecker:
         self._fast = FastChecker(manipulator, self.thresholds)
         self._motion = MotionChecker(manipulator, self.thresholds, tolerance)
         self._approved: np.ndarray | None = None
+        self._before: np.ndarray | None = None     # the last approved pose before `check`
+
+    @property
+    def fast_checker(self) -> FastChecker:
+        """The compiled per-pose check this checker uses (for other poses of the robot)."""
+        return self._fast
 
     @property
     def last_approved_pose(self) -> np.ndarray | None:
@@ -120,19 +144,39 @@ class CommandChecker:
         `FastChecker.actuator_rates`)."""
         return self._fast.actuator_rates(pose, pose_rate)
 
-    def check(self, pose) -> CommandVerdict:
-        """Check the command `pose` (7,); if safe it becomes the last approved pose."""
+    def check(self, pose, start=None) -> CommandVerdict:
+        """Check the command `pose` (7,) as the motion from `start` (7,) if given (e.g. the
+        robot's measured pose), else from the last approved pose; if safe it becomes the last
+        approved pose. With no start at all the verdict is unsafe (start_pose_unknown)."""
         pose = as_pose_batch(pose)
         if pose.shape != (7,):
             raise ValueError(f'CommandChecker.check: expected one pose (7,), got {pose.shape}')
         fast = self._fast.check(pose)
-        start = self.last_approved_pose
+        source = 'approved'
+        if start is not None:
+            start = as_pose_batch(start).copy()
+            source = 'given'
+        else:
+            start = self.last_approved_pose
+            if start is None:
+                source = 'unknown'
         motion = None
         if fast.safe and start is not None:
+            if source == 'given':
+                self._motion.reset(start)
             motion = self._motion.check(pose, advance=True)
-        verdict = CommandVerdict(pose, start, fast, motion, self.manipulator, self.thresholds)
+        verdict = CommandVerdict(pose, start, fast, motion, self.manipulator, self.thresholds,
+                                 source)
+        self._before = self._approved
         if verdict.safe:
-            if start is None:
-                self._motion.reset(pose)
             self._approved = pose.copy()
+        elif source == 'given' and self._approved is not None:
+            self._motion.reset(self._approved)   # the next command starts from the approved
         return verdict
+
+    def undo(self) -> None:
+        """Take back the last `check`'s approval (the caller refused it after all: a rate
+        limit, a failed state write): the last approved pose is the one before it again."""
+        self._approved = self._before
+        if self._approved is not None:
+            self._motion.reset(self._approved)

@@ -48,6 +48,17 @@ SCHEMA_KEYS = {
     'gravity': 'vec3',
 }
 
+# Optional keys: path -> default. The actuators' rate limits (m/s, m/s^2) that the safety
+# monitor enforces on commanded and implied speeds. The defaults are assumed (the thesis gives
+# none): fast enough for the thesis's trajectories replayed at 100 Hz (cable speeds up to
+# 1.6 m/s, stroke 2.0 m/s); set them to the machine's winches and prismatic drive.
+OPTIONAL_KEYS = {
+    'rate_limits.cable_speed_max': 2.5,
+    'rate_limits.stroke_speed_max': 2.5,
+    'rate_limits.cable_accel_max': 20.0,
+    'rate_limits.stroke_accel_max': 20.0,
+}
+
 # Two points closer than this are "coincident" (m): a cable or segment of zero length.
 COINCIDENT_TOLERANCE_M = 1e-9
 
@@ -91,6 +102,10 @@ class Manipulator:
     mass_body3_kg: float
     com_body3_m: np.ndarray           # (3,) in CS3
     gravity_mps2: np.ndarray          # (3,) in CS1
+    cable_speed_max_mps: float = OPTIONAL_KEYS['rate_limits.cable_speed_max']
+    stroke_speed_max_mps: float = OPTIONAL_KEYS['rate_limits.stroke_speed_max']
+    cable_accel_max_mps2: float = OPTIONAL_KEYS['rate_limits.cable_accel_max']
+    stroke_accel_max_mps2: float = OPTIONAL_KEYS['rate_limits.stroke_accel_max']
 
     @property
     def cable_count(self) -> int:
@@ -173,8 +188,9 @@ def manipulator_from_dict(params: dict, source: str = '') -> Manipulator:
     if not isinstance(params, dict):
         fail('manipulator', 'expected a mapping')
     for path in _leaf_paths(params):
-        if path not in SCHEMA_KEYS:
-            fail(path, 'unknown key (a typo?); known keys: ' + ', '.join(SCHEMA_KEYS))
+        if path not in SCHEMA_KEYS and path not in OPTIONAL_KEYS:
+            fail(path, 'unknown key (a typo?); known keys: '
+                 + ', '.join([*SCHEMA_KEYS, *OPTIONAL_KEYS]))
     values = {}
     for path, kind in SCHEMA_KEYS.items():
         try:
@@ -199,6 +215,18 @@ def manipulator_from_dict(params: dict, source: str = '') -> Manipulator:
                 values[path] = np.array(raw, dtype=int)
         except ManipulatorFileError as error:
             raise ManipulatorFileError(error.key, error.problem, source) from None
+    for path, default in OPTIONAL_KEYS.items():
+        try:
+            raw = _lookup(params, path)
+        except KeyError:
+            values[path] = default
+            continue
+        try:
+            values[path] = _finite_float(raw, path)
+        except ManipulatorFileError as error:
+            raise ManipulatorFileError(error.key, error.problem, source) from None
+        if values[path] <= 0:
+            fail(path, f'must be > 0, got {values[path]}')
 
     frame = values['frame_points']
     anchors = values['platform_anchors']
@@ -276,6 +304,10 @@ def manipulator_from_dict(params: dict, source: str = '') -> Manipulator:
         mass_body3_kg=values['body3.mass'],
         com_body3_m=frozen(values['body3.centre_of_mass']),
         gravity_mps2=frozen(values['gravity']),
+        cable_speed_max_mps=values['rate_limits.cable_speed_max'],
+        stroke_speed_max_mps=values['rate_limits.stroke_speed_max'],
+        cable_accel_max_mps2=values['rate_limits.cable_accel_max'],
+        stroke_accel_max_mps2=values['rate_limits.stroke_accel_max'],
     )
 
 

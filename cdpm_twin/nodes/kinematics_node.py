@@ -44,6 +44,7 @@ from ..model import fast_check
 from ..model.fast_check import FastChecker
 from ..model.safety import load_thresholds
 from .draining import RECEIVE_QOS, DrainingSubscription
+from .gate_state import GATE_STATE_QOS, GATE_STATE_TOPIC
 from .kernel_readiness import KernelReadiness
 from .node_runner import StartupError, spin_node
 from .messages import (REJECTION_TOPIC, MalformedCommand, PoseCommand, error_stamp,
@@ -67,6 +68,10 @@ REJECTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 # The status is due a little before diagnostics_period_s, so that timer jitter and delivery
 # never make a gap between two statuses longer than the period.
 DIAGNOSTICS_TIMER_FACTOR = 0.9
+# The monitor publishes gate_state every 0.05 s: this long without one, it is gone (reported
+# within MONITOR_TIMEOUT_S + MONITOR_WATCH_PERIOD_S, < 1 s).
+MONITOR_TIMEOUT_S = 0.3
+MONITOR_WATCH_PERIOD_S = 0.1
 
 
 class KinematicsNode(Node):
@@ -103,8 +108,14 @@ class KinematicsNode(Node):
                                  screen=screen_pose_stamped,
                                  on_screened=lambda e: self._drop('pose_command_6dof',
                                                                   error_stamp(e), e))]
+        # the monitor's gate_state (20 Hz): silent for MONITOR_TIMEOUT_S means it is gone
+        self._gate_state_time: float | None = None
+        self._gate_state_text = ''
+        self.create_subscription(DiagnosticStatus, GATE_STATE_TOPIC, self._on_gate_state,
+                                 GATE_STATE_QOS)
         self._diagnostics_due_s = self._diagnostics_period_s * DIAGNOSTICS_TIMER_FACTOR
         self.create_timer(self._diagnostics_due_s, self._publish_diagnostics)
+        self.create_timer(MONITOR_WATCH_PERIOD_S, lambda: self._publish_diagnostics(True))
         self.get_logger().info(
             f"manipulator '{self._manipulator.name}' from {self._manipulator_file}; "
             f"frame '{self._frame_id}'")
@@ -243,19 +254,30 @@ class KinematicsNode(Node):
             self.get_logger().warning(f'no candidate setpoints: {error}',
                                       throttle_duration_sec=1.0)
 
+    def _on_gate_state(self, msg: DiagnosticStatus) -> None:
+        self._gate_state_time = time.monotonic()
+        self._gate_state_text = msg.message
+
+    def _monitor_alive(self, now: float) -> bool:
+        return (self._gate_state_time is not None
+                and now - self._gate_state_time <= MONITOR_TIMEOUT_S)
+
     # -- diagnostics ---------------------------------------------------------------------------
     def _publish_diagnostics(self, only_on_change: bool = False) -> None:
         now = time.monotonic()
+        monitor_alive = self._monitor_alive(now)
         recent = now - self._last_drop_time <= self._diagnostics_period_s
         level = DiagnosticStatus.WARN if recent else DiagnosticStatus.OK
         kernel_state = self._kernels.state
         if kernel_state != 'ready':
             level = (DiagnosticStatus.WARN if kernel_state == 'compiling'
                      else DiagnosticStatus.ERROR)
+        if not monitor_alive:
+            level = DiagnosticStatus.ERROR
         if (only_on_change and level == self._last_level
-                and kernel_state == self._last_kernel_state):
+                and (kernel_state, monitor_alive) == self._last_kernel_state):
             return
-        self._last_level, self._last_kernel_state = level, kernel_state
+        self._last_level, self._last_kernel_state = level, (kernel_state, monitor_alive)
         self._last_diagnostics_time = now
         values = {'received': sum(c.received - c.waiting - c.overload for c in self._commands),
                   'dropped_overload': sum(c.overload + c.lost for c in self._commands),
@@ -275,10 +297,17 @@ class KinematicsNode(Node):
                   # the monitor is matched never reaches it, so a starter waits for these
                   'pose_to_check_subscribers': self._pose_pub.get_subscription_count(),
                   'candidate_setpoints_subscribers':
-                      self._candidate_pub.get_subscription_count()}
+                      self._candidate_pub.get_subscription_count(),
+                  'monitor_alive': monitor_alive,
+                  'monitor_gate_state': self._gate_state_text,
+                  'monitor_gate_state_age_s': '' if self._gate_state_time is None
+                  else round(now - self._gate_state_time, 3)}
         status = DiagnosticStatus(
             level=level, name=STATUS_NAME, hardware_id=self._manipulator.name,
             message=(self._kernels.message() if kernel_state != 'ready' else
+                     ('safety monitor gone: no gate_state for '
+                      f'{MONITOR_TIMEOUT_S} s' if self._gate_state_time is not None else
+                      'no safety monitor: no gate_state yet') if not monitor_alive else
                      'dropping malformed commands' if recent else 'forwarding commands'),
             values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
         array = DiagnosticArray(status=[status])

@@ -73,6 +73,12 @@ class PoseCommand:
     def stamp_msg(self) -> Time:
         return Time(sec=self.stamp[0], nanosec=self.stamp[1])
 
+    @property
+    def stamp_s(self) -> float:
+        """The stamp in seconds (a float: differences of consecutive commands are exact to
+        well below a microsecond)."""
+        return self.stamp[0] + self.stamp[1] * 1e-9
+
 
 def stamp_text(stamp) -> str:
     """'sec.nanosec' (nanosec zero-padded to 9 digits) of a Time message or (sec, nanosec)."""
@@ -388,6 +394,9 @@ class Setpoints:
 def parse_setpoints(msg: JointState, cable_count: int) -> Setpoints:
     """Read a setpoint JointState (any name order); ValueError if names or lengths are off."""
     expected = actuator_names(cable_count)
+    if len(msg.name) != len(expected):     # bounded before any other work
+        raise ValueError(f'{len(msg.name)} names, expected {len(expected)} '
+                         f'({", ".join(expected)})')
     names = list(msg.name)
     if sorted(names) != sorted(expected):
         raise ValueError(f'setpoint names {names} are not {list(expected)}')

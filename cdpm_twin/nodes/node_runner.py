@@ -8,6 +8,7 @@ names the parameter and no traceback.
 from __future__ import annotations
 
 import gc
+import os
 import sys
 
 import rclpy
@@ -34,9 +35,21 @@ def spin_node(node_class, name: str, args=None) -> int:
     return spin_nodes([node_class], name, args)
 
 
+PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+
+
+def use_participant_profile(environ=os.environ) -> None:
+    """Point Fast DDS at params/fastdds_profile.xml (a 1 s participant lease: peers notice a
+    killed process within ~1 s, not 20 s) unless the environment names a profile already."""
+    if not environ.get(PROFILE_ENV):
+        from ..model.manipulator import package_share_path
+        environ[PROFILE_ENV] = package_share_path('params', 'fastdds_profile.xml')
+
+
 def spin_nodes(node_classes, name: str, args=None) -> int:
     """rclpy.init, build each of `node_classes` (in order, in one context: one DDS
     participant), spin them all with one EventsExecutor in this thread; the exit code."""
+    use_participant_profile()
     try:
         rclpy.init(args=args)
     except Exception as error:  # noqa: BLE001 - e.g. an unreadable --params-file

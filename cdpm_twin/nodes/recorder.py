@@ -32,6 +32,7 @@ from rclpy.signals import SignalHandlerOptions
 from cdpm_twin.bag_io.qos import make_qos
 from cdpm_twin.bag_io.reader import message_class
 from cdpm_twin.bag_io.writer import BagExistsError, BagWriter
+from .node_runner import use_participant_profile
 
 #: Every topic of the twin's contract (root namespace).
 DEFAULT_TOPICS = [
@@ -273,6 +274,7 @@ def main(args: Optional[List[str]] = None) -> int:
     """Entry point of ``ros2 run cdpm_twin recorder``; returns the exit status."""
     argv = sys.argv if args is None else args
     # Own signal handling: the bag must be closed in the main flow, not torn down by rclpy.
+    use_participant_profile()   # a 1 s DDS lease: peers notice this process die
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = {'signal': None}
 

@@ -18,6 +18,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 from cdpm_twin.bag_io.replay import DEFAULT_TOPICS, replay_bag
+from .node_runner import use_participant_profile
 
 
 def _remap_pair(text: str) -> tuple:
@@ -102,6 +103,7 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     if not os.path.exists(opts.bag):
         print(f'replay: no bag at {opts.bag}', file=sys.stderr)
         return 2
+    use_participant_profile()   # a 1 s DDS lease: peers notice this process die
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = {'signal': None}
 

@@ -23,10 +23,15 @@ message): collision, singularity, limits (of the last checked command), command 
 stale after command_timeout_s), check latency, verdict counts, and whether another node
 publishes on approved_setpoints.
 
-The last approved pose survives a restart when `state_file` is set: the file is replaced
-atomically with the pose of each approval before the approval is published, and read at
-start-up; a state file that is set but missing or invalid (and no `initial_pose`) vetoes every
-command (msg_docs/safety_monitor.md).
+Where the robot is (a command is approved only as a motion from a known pose), in this
+order: the robot's measured pose (forward kinematics of `measured_joint_states`) while it is
+fresh; the last approved pose, kept in the state file across restarts (on by default, in a
+per-user place keyed by the node's name; replaced atomically before each approval is
+published); the commissioning pose `initial_pose`. With none of them every command is vetoed
+'start pose unknown' (msg_docs/safety_monitor.md, commissioning). Commanded and implied
+actuator speeds are held to the manipulator's rate limits. `gate_state` tells drivers what
+the gate is doing (cdpm_twin/nodes/gate_state.py); after a veto or when the stream goes stale
+one explicit hold (the last approved positions, zero velocity) goes out on approved_setpoints.
 
 Thresholds and every other parameter are read-only: set at start-up from the parameter file,
 refused at run time. A bad parameter file stops start-up with one line naming the key and exit
@@ -54,21 +59,29 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from builtin_interfaces.msg import Time
+from rclpy.qos import qos_profile_system_default
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from ..model import fast_check, motion
 from ..model.collision import collision_model
 from ..model.command_check import CommandChecker, CommandVerdict
+from ..model.measured_state import MeasuredState
+from ..model.pose import POSE_NAMES
+from ..model.rate_limits import ApprovedMotion, rate_violation
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
+from .gate_state import (ACTIVE, GATE_STATE_PERIOD_S, GATE_STATE_QOS, GATE_STATE_TOPIC,
+                         HOLDING, NOT_READY, START_POSE_UNKNOWN, STREAM_STALE, gate_state_message,
+                         gid_hex)
 from .kernel_readiness import KernelReadiness
 from .markers import safety_markers
 from .node_runner import StartupError, spin_node
-from .messages import (REJECTION_TOPIC, MalformedCommand, error_stamp, notice_stamp,
-                       parse_pose_joint_state, screen_joint_state,
-                       parse_rejection_notice, setpoint_message, stamp_text)
+from .messages import (REJECTION_TOPIC, MalformedCommand, actuator_names, client_text,
+                       error_stamp, notice_stamp, parse_pose_joint_state, parse_rejection_notice,
+                       parse_setpoints, screen_joint_state, setpoint_message, stamp_text)
 
 NODE_NAME = 'safety_monitor'
 VERDICT_NAME = 'cdpm_twin/safety_monitor'
@@ -103,11 +116,32 @@ PARAMETERS = {
     'marker_worst_pairs': (3, 'Closest-distance segments drawn for this many worst pairs',
                            (0, 84)),
     'state_file': ('', 'Last approved pose kept here (replaced atomically before each '
-                   'approval) and read at start-up; empty: no persistence', None),
-    'initial_pose': (Parameter.Type.DOUBLE_ARRAY, 'Start pose X (7 numbers) when there is no '
-                     'state file (or it is missing or invalid); default empty: none', None),
+                   'approval) and read at start-up; empty: the per-user default '
+                   '($XDG_STATE_HOME or ~/.local/state)/cdpm_twin/<node name>.json', None),
+    'measured_state_timeout_s': (0.25, 'A measured joint state older than this is not where '
+                                 'the robot is [s]', (0.001, 10.0)),
+    'start_pose_tolerance': (0.01, 'A command starts from the measured pose when the robot is '
+                             'farther than this from the last approved pose (max over x y z, '
+                             's23 in m and the angles in rad)', (0.0, 100.0)),
+    'measured_check_period_s': (0.02, 'Forward kinematics and check of the measured state at '
+                                'most this often [s] (0: every message)', (0.0, 1.0)),
+    'initial_pose': (Parameter.Type.DOUBLE_ARRAY, 'Commissioning: the start pose X (7 '
+                     'numbers) when there is no measured state and no valid state file; '
+                     'default empty: none', None),
 }
 RATE_WINDOW_S = 1.0
+# the robot's measured joint state, as a ros2_control joint_state_broadcaster publishes it
+# (SystemDefaultsQoS: reliable, transient local, depth 1 on Fast DDS)
+MEASURED_TOPIC = 'measured_joint_states'
+MEASURED_QOS = qos_profile_system_default
+
+
+def default_state_file(node_name: str) -> str:
+    """The per-user state file of the monitor named `node_name` (fully qualified):
+    ($XDG_STATE_HOME or ~/.local/state)/cdpm_twin/<name, '/' as '__'>.json."""
+    base = os.environ.get('XDG_STATE_HOME') or os.path.join(os.path.expanduser('~'), '.local',
+                                                             'state')
+    return os.path.join(base, 'cdpm_twin', node_name.strip('/').replace('/', '__') + '.json')
 STATE_FORMAT = 'cdpm_twin/safety_monitor state 1'
 
 
@@ -253,10 +287,25 @@ class SafetyMonitor(Node):
         self._kernels = KernelReadiness(self._checker.warm_up,
                                         (fast_check.__file__, motion.__file__),
                                         self.get_logger())
-        self._start_pose_problem: str | None = None    # set: every command is vetoed
+        self._start_pose_problem: str | None = None    # why the state file gave no pose
         self._start_pose_source = 'none'
         self._start_pose_stamp = ''
-        self._state_writer = AtomicStateWriter(self._state_file) if self._state_file else None
+        self._state_writer = AtomicStateWriter(self._state_file)
+        self._measured = MeasuredState(self._manipulator, self._checker.fast_checker,
+                                       self._measured_timeout_s, self._start_pose_tolerance)
+        self._measured_pending = None                  # latest unprocessed measurement
+        self._last_measured_process = -math.inf
+        self._measured_rejected = 0
+        self._last_motion: ApprovedMotion | None = None     # for the rate limits
+        self._last_approved_msg: JointState | None = None   # what a hold repeats
+        self._hold_out = False                              # the last message out is a hold
+        self._holds = 0
+        self._approvals = 0
+        self._last_approval_stamp = ''
+        self._gate_sequence = 0
+        self._gate_signature = None
+        self._last_gate_time = -math.inf
+        self._approved_gid = ''
         self._state_writes = 0
         self._state_write_sum_us = 0.0
         self._state_write_max_us = 0.0
@@ -281,6 +330,17 @@ class SafetyMonitor(Node):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                       DIAGNOSTICS_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, 'markers', MARKER_QOS)
+        self._gate_pub = self.create_publisher(DiagnosticStatus, GATE_STATE_TOPIC,
+                                               GATE_STATE_QOS)
+        self._measured_pose_pub = self.create_publisher(JointState, 'measured_pose',
+                                                        STREAM_QOS)
+        self._measured_verdict_pub = self.create_publisher(DiagnosticStatus, 'measured_verdict',
+                                                           VERDICT_QOS)
+        self._tracking_pub = self.create_publisher(JointState, 'tracking_error', STREAM_QOS)
+        self._approved_gid = self._own_publisher_gid()
+        # the robot's measured state (as a ros2_control joint_state_broadcaster publishes it)
+        self.create_subscription(JointState, MEASURED_TOPIC, self._on_measured,
+                                 MEASURED_QOS)
         # takes its DDS backlog itself: commands that do not fit are counted (unchecked_overload)
         # and never approved; the next checked one is checked as the motion from the last
         # approved pose, so skipping commands skips no part of the path
@@ -295,7 +355,8 @@ class SafetyMonitor(Node):
             self, DiagnosticStatus, REJECTION_TOPIC, self._on_rejection_notice, RECEIVE_QOS,
             budget_s=0.01, yield_to=self._pose_sub)
         # One timer for staleness, the publisher watch and the periodic /diagnostics.
-        tick = min(self._diagnostics_period_s, self._command_timeout_s / 4.0, 0.25)
+        tick = min(self._diagnostics_period_s, self._command_timeout_s / 4.0,
+                   GATE_STATE_PERIOD_S)
         self.create_timer(tick, self._on_timer)
         self.get_logger().info(
             f"manipulator '{self._manipulator.name}' from {self._manipulator_file}; frame "
@@ -348,7 +409,11 @@ class SafetyMonitor(Node):
         self._marker_period_s = values['marker_period_s']
         self._marker_worst_pairs = values['marker_worst_pairs']
         self._pair_names = list(collision_model(self._manipulator).pair_names)
-        self._state_file = values['state_file']
+        self._state_file = values['state_file'] or default_state_file(
+            self.get_fully_qualified_name())
+        self._measured_timeout_s = values['measured_state_timeout_s']
+        self._start_pose_tolerance = values['start_pose_tolerance']
+        self._measured_period_s = values['measured_check_period_s']
         initial = values['initial_pose']
         initial = [] if initial is None else list(initial)
         if initial and len(initial) != 7:
@@ -359,38 +424,30 @@ class SafetyMonitor(Node):
         self._initial_pose = np.array(initial, dtype=float) if initial else None
 
     def _init_start_pose(self) -> None:
-        """The last approved pose at start-up: from the state file if it holds one, else
-        initial_pose; with a state file but neither, every command is vetoed. Without a state
-        file or initial_pose the first command is checked as a pose only."""
+        """The last approved pose at start-up: from the state file if it holds one, else the
+        commissioning pose initial_pose; with neither the start pose is unknown until a
+        measured state arrives (every command is vetoed 'start pose unknown' meanwhile)."""
         log = self.get_logger()
-        problem = None
-        if self._state_file:
-            try:
-                pose, stamp = read_state_file(self._state_file, self._manipulator.name)
-            except StateFileError as error:
-                problem = f'state file {self._state_file} {error}'
-            else:
-                self._checker.reset(pose)
-                self._start_pose_source, self._start_pose_stamp = 'state_file', stamp
-                log.info(f'last approved pose from {self._state_file} (approval {stamp}): '
-                         f'{pose.tolist()}; the first command is checked as the motion from it')
-                return
+        try:
+            pose, stamp = read_state_file(self._state_file, self._manipulator.name)
+        except StateFileError as error:
+            self._start_pose_problem = f'state file {self._state_file} {error}'
+        else:
+            self._checker.reset(pose)
+            self._start_pose_source, self._start_pose_stamp = 'state_file', stamp
+            log.info(f'last approved pose from {self._state_file} (approval {stamp}): '
+                     f'{pose.tolist()}; the first command is checked as the motion from it '
+                     'unless the measured state says the robot is elsewhere')
+            return
         if self._initial_pose is not None:
             self._checker.reset(self._initial_pose)
             self._start_pose_source = 'initial_pose'
-            log.warning(('' if problem is None else f'{problem}: ') + 'start pose from the '
-                        f'initial_pose parameter: {self._initial_pose.tolist()}')
+            log.warning(f'{self._start_pose_problem}: start pose from the commissioning pose '
+                        f'initial_pose: {self._initial_pose.tolist()}')
             return
-        if problem is not None:
-            self._start_pose_problem = f'no last approved pose: {problem}'
-            log.error(f'{self._start_pose_problem}: every command is vetoed; restart with the '
-                      'state file of the last run or with the initial_pose parameter')
-
-    def _start_pose_reason(self) -> dict:
-        return {'criterion': 'start_pose',
-                'message': f'{self._start_pose_problem} (restart with the state file or the '
-                           'initial_pose parameter)',
-                'figures': {'state_file': self._state_file}}
+        log.warning(f'{self._start_pose_problem}: start pose unknown: every command is vetoed '
+                    f'until a measured state arrives on {MEASURED_TOPIC} or the monitor is '
+                    'commissioned with initial_pose (msg_docs/safety_monitor.md)')
 
     def _write_state(self, command) -> None:
         """Keep the pose about to be approved in the state file (before it is published)."""
@@ -443,17 +500,28 @@ class SafetyMonitor(Node):
             if not self._kernels.ready:
                 reasons = [self._kernels.not_ready_reason()]
                 raise _NotReady
-            report = self._check(command.pose)
+            self._process_measured(force=True)
+            measured_problem = self._measured.problem(now)
+            start_pose = self._measured.start_pose(now, self._checker.last_approved_pose)
+            report = self._checker.check(command.pose, start=start_pose)
             safe = bool(report.safe)
             reasons = [] if safe else report.reasons()
-            if self._start_pose_problem is not None:   # no start pose: nothing is approved
-                reasons = [self._start_pose_reason()] + reasons
+            if measured_problem is not None:    # e.g. a slack cable: nothing is approved
+                reasons = [{'criterion': 'measured_state', 'message': measured_problem,
+                            'figures': {}}] + reasons
                 safe = False
+            rates = None
             if safe:
                 fast = report.fast
                 positions = fast.actuator_positions
                 rates = (None if command.pose_rate is None else
                          self._checker.actuator_rates(command.pose, command.pose_rate))
+                violation = rate_violation(self._manipulator, positions, rates,
+                                           command.stamp_s, self._last_motion,
+                                           self._command_timeout_s)
+                if violation is not None:
+                    reasons, safe = [violation], False
+            if safe:
                 efforts = np.append(fast.tensions_n, fast.prismatic_force_n)
                 # fail safe: an approval rests on finite figures only (a NaN clearance
                 # compares as 'no collision'); the row holds every figure of the pose
@@ -462,9 +530,8 @@ class SafetyMonitor(Node):
                     raise ArithmeticError('non-finite figures for a pose found safe')
                 approved = setpoint_message(stamp_msg, self._frame_id, positions, rates,
                                             efforts)
-                if self._state_writer is not None:
-                    # before the approval is published: a restarted monitor knows it
-                    self._write_state(command)
+                # before the approval is published: a restarted monitor knows it
+                self._write_state(command)
         except _NotReady:
             pass
         except Exception as error:  # noqa: BLE001 - any failure of the check is a veto
@@ -474,10 +541,19 @@ class SafetyMonitor(Node):
             reasons = [check_error_reason(ArithmeticError('pose unsafe, no reason given'))]
         if approved is not None:
             self._approved_pub.publish(approved)
-        elif report is not None and report.safe:
-            # the figures were not finite after all, the state file could not be written or
-            # there is no start pose: the checker must not move on from here
-            self._checker.reset(report.start_pose)
+            self._last_approved_msg, self._hold_out = approved, False
+            self._approvals += 1
+            self._last_approval_stamp = stamp
+            self._last_motion = ApprovedMotion(
+                positions_m=np.asarray(approved.position, dtype=float),
+                rates_mps=None if rates is None else np.asarray(rates, dtype=float),
+                stamp_s=command.stamp_s)
+        else:
+            if report is not None and report.safe:
+                # a rate limit, non-finite figures or a failed state write refused it after
+                # the check: the checker must not move on from here
+                self._checker.undo()
+            self._publish_hold('veto')
         latency_ms = (time.perf_counter() - start) * 1e3
         self._record_latency(latency_ms)
         verdict = 'approved' if approved is not None else 'vetoed'
@@ -505,6 +581,128 @@ class SafetyMonitor(Node):
         else:
             self._last_check = {'report': None, 'reasons': reasons, 'stamp': stamp}
         self._publish_diagnostics(only_on_change=True)
+        self._publish_gate_state(only_on_change=True)
+
+    # -- the measured state --------------------------------------------------------------------
+    def _on_measured(self, msg: JointState) -> None:
+        try:
+            measured = parse_setpoints(msg, self._manipulator.cable_count)
+            if not np.all(np.isfinite(measured.positions_m)):
+                raise ValueError('positions are not finite')
+        except ValueError as error:
+            self._measured_rejected += 1
+            self.get_logger().warning(f'ignored {MEASURED_TOPIC}: {client_text(str(error), 200)}',
+                                      throttle_duration_sec=1.0)
+            return
+        self._measured_pending = (measured, time.monotonic())
+        self._process_measured()
+
+    def _process_measured(self, force: bool = False) -> None:
+        """Forward kinematics and check of the latest measurement, at most every
+        measured_check_period_s (force: now, for the command about to be checked)."""
+        pending = self._measured_pending
+        if pending is None or not self._kernels.ready:
+            return
+        now = time.monotonic()
+        if not force and now - self._last_measured_process < self._measured_period_s:
+            return
+        self._measured_pending = None
+        self._last_measured_process = now
+        measured, received = pending
+        positions = measured.positions_m
+        sample = self._measured.update(positions[:-1], positions[-1], received)
+        self._publish_measured(measured.stamp, sample)
+
+    def _publish_measured(self, stamp, sample) -> None:
+        stamp_msg = Time(sec=stamp[0], nanosec=stamp[1])
+        fk = sample.fk
+        values = {'stamp': f'{stamp[0]}.{stamp[1]:09d}', 'fk_status': fk.status,
+                  'fk_reason': fk.reason, 'residual_rms_m': fk.residual_rms_m,
+                  'residual_max_m': fk.residual_max_m, 'fk_sigma_min': fk.sigma_min,
+                  'fk_iterations': fk.iterations}
+        if sample.consistent:
+            pose_msg = JointState(name=list(POSE_NAMES), position=fk.pose.tolist())
+            pose_msg.header.stamp, pose_msg.header.frame_id = stamp_msg, self._frame_id
+            self._measured_pose_pub.publish(pose_msg)
+            check = sample.check
+            eps = check.clearance_m
+            worst = int(np.argmin(eps))
+            values.update({'safe': bool(check.safe), 'failed': ','.join(check.failed),
+                           'min_clearance_m': float(eps[worst]),
+                           'min_clearance_pair': self._pair_names[worst],
+                           'sigma_min': float(check.sigma_min),
+                           'force_closure_margin': float(check.force_closure_margin)})
+            level = DiagnosticStatus.OK if check.safe else DiagnosticStatus.ERROR
+            text = ('measured state safe' if check.safe else
+                    'measured state unsafe: ' + ', '.join(check.failed))
+        else:
+            level, text = DiagnosticStatus.ERROR, f'forward kinematics: {fk.status}'
+        self._measured_verdict_pub.publish(DiagnosticStatus(
+            level=level, name=VERDICT_NAME + ': measured state', message=text,
+            hardware_id=self._manipulator.name, values=key_values(values)))
+        if self._last_approved_msg is not None:
+            error = np.asarray(self._last_approved_msg.position) - sample.positions_m
+            tracking = JointState(name=list(actuator_names(self._manipulator.cable_count)),
+                                  position=error.tolist())
+            tracking.header.stamp, tracking.header.frame_id = stamp_msg, self._frame_id
+            self._tracking_pub.publish(tracking)
+
+    # -- hold and gate state -------------------------------------------------------------------
+    def _publish_hold(self, why: str) -> None:
+        """One explicit hold after an approval: the last approved positions, zero velocity
+        (a driver that feeds velocity forward must not keep moving on a veto)."""
+        if self._last_approved_msg is None or self._hold_out:
+            return
+        last = self._last_approved_msg
+        hold = JointState(name=list(last.name), position=list(last.position),
+                          velocity=[0.0] * len(last.position), effort=list(last.effort))
+        hold.header.stamp = self.get_clock().now().to_msg()
+        hold.header.frame_id = last.header.frame_id
+        self._approved_pub.publish(hold)
+        self._hold_out = True
+        self._holds += 1
+        self._counts[f'holds_{why}'] += 1
+
+    def _gate_state(self, now: float) -> tuple[str, str]:
+        if not self._kernels.ready:
+            return NOT_READY, self._kernels.message()
+        if self._checker.last_approved_pose is None and self._measured.fresh(now) is None:
+            return START_POSE_UNKNOWN, ('no measured state, no last approved pose, no '
+                                        'commissioning pose')
+        age = None if self._last_check_time is None else now - self._last_check_time
+        if age is None or age > self._command_timeout_s:
+            return STREAM_STALE, ('no command yet' if age is None else
+                                  f'no command for {age:.2f} s')
+        if self._hold_out or self._last_verdict != 'approved':
+            return HOLDING, f'last verdict: {self._last_verdict}'
+        return ACTIVE, ''
+
+    def _publish_gate_state(self, only_on_change: bool = False) -> None:
+        now = time.monotonic()
+        state, reason = self._gate_state(now)
+        if state == STREAM_STALE:
+            self._publish_hold('stale')
+        # on a change of state (not of the approval count: the periodic message carries it,
+        # a gate_state per approval would double the messages of a 1 kHz stream)
+        signature = (state, self._hold_out)
+        if only_on_change and signature == self._gate_signature:
+            return
+        if not self._approved_gid:
+            self._approved_gid = self._own_publisher_gid()
+        self._gate_signature, self._last_gate_time = signature, now
+        self._gate_sequence += 1
+        self._gate_pub.publish(gate_state_message(
+            self.get_fully_qualified_name(), self._manipulator.name, state, reason,
+            self._gate_sequence, self._approvals + self._holds, self._last_approval_stamp,
+            self._hold_out, self._approved_gid))
+
+    def _own_publisher_gid(self) -> str:
+        """The DDS GID of this node's approved_setpoints publisher ('' until the graph
+        shows it)."""
+        me = (self.get_name(), self.get_namespace())
+        mine = [i for i in self.get_publishers_info_by_topic(self._approved_pub.topic_name)
+                if (i.node_name, i.node_namespace) == me]
+        return gid_hex(mine[0].endpoint_gid) if len(mine) == 1 else ''
 
     def _on_rejection_notice(self, msg: DiagnosticStatus) -> None:
         try:
@@ -569,6 +767,10 @@ class SafetyMonitor(Node):
     # -- diagnostics ---------------------------------------------------------------------------
     def _on_timer(self) -> None:
         self._watch_publishers()
+        self._process_measured()
+        self._publish_gate_state(only_on_change=True)
+        if time.monotonic() - self._last_gate_time >= GATE_STATE_PERIOD_S:
+            self._publish_gate_state()
         self._publish_diagnostics(only_on_change=True)
 
     def _watch_publishers(self) -> None:
@@ -675,22 +877,48 @@ class SafetyMonitor(Node):
                           f'last verdict: {self._last_verdict}' if self._last_verdict
                           else 'no verdict yet',
                           {**counts, 'sequence': self._sequence}))
-        if self._start_pose_problem is not None:
-            start_level, start_text = error, self._start_pose_problem
+        gate, gate_reason = self._gate_state(now)
+        if gate == START_POSE_UNKNOWN:
+            start_level, start_text = error, 'start pose unknown: every command is vetoed'
+        elif self._measured.fresh(now) is not None:
+            start_level, start_text = ok, 'the robot\'s measured state'
         elif self._start_pose_source == 'state_file':
             start_level, start_text = ok, f'last approved pose from {self._state_file}'
         elif self._start_pose_source == 'initial_pose':
-            start_level, start_text = ok, 'start pose from the initial_pose parameter'
+            start_level, start_text = ok, 'start pose from the commissioning pose initial_pose'
         else:
-            start_level, start_text = ok, 'no start pose: the first command is checked as a pose'
+            start_level, start_text = ok, 'last approved pose of this run'
         writes = self._state_writes
         out.append(status(
             'start pose', start_level, start_text,
             {'source': self._start_pose_source, 'state_file': self._state_file,
+             'state_file_problem': self._start_pose_problem or '',
              'state_stamp': self._start_pose_stamp, 'state_writes': writes,
              'state_write_mean_us': self._state_write_sum_us / writes if writes
              else float('nan'),
              'state_write_max_us': self._state_write_max_us if writes else float('nan')}))
+        sample = self._measured.last
+        fresh = self._measured.fresh(now)
+        if sample is None:
+            m_level, m_text = ok, f'no measured state on {MEASURED_TOPIC}'
+        elif fresh is None:
+            m_level, m_text = warn, f'measured state stale (> {self._measured_timeout_s} s)'
+        elif not fresh.consistent:
+            m_level, m_text = error, f'forward kinematics: {fresh.fk.status}'
+        elif not fresh.check.safe:
+            m_level, m_text = error, 'measured state unsafe: ' + ', '.join(fresh.check.failed)
+        else:
+            m_level, m_text = ok, 'measured state safe'
+        out.append(status('measured state', m_level, m_text, {
+            'updates': self._measured.updates, 'inconsistent': self._measured.inconsistent,
+            'ignored': self._measured_rejected,
+            'age_s': '' if sample is None else now - sample.received_s,
+            'fk_status': '' if sample is None else sample.fk.status,
+            'residual_max_m': '' if sample is None else sample.fk.residual_max_m}))
+        out.append(status('gate', {ACTIVE: ok, HOLDING: warn, STREAM_STALE: warn}.get(
+            gate, error), f'{gate}: {gate_reason}' if gate_reason else gate, {
+            'state': gate, 'approvals': self._approvals, 'holds': self._holds,
+            'approved_publisher_gid': self._approved_gid}))
         out.append(status(
             'approved_setpoints publishers', error if self._other_publishers else ok,
             ('another publisher on approved_setpoints: ' + ', '.join(self._other_publishers))
@@ -721,7 +949,7 @@ class SafetyMonitor(Node):
         age = None if self._last_check_time is None else now - self._last_check_time
         stale = age is None or age > self._command_timeout_s
         return (checked, stale, self._last_verdict, tuple(self._other_publishers),
-                self._kernels.state)
+                self._kernels.state, self._gate_state(now)[0])
 
     def _publish_diagnostics(self, only_on_change: bool = False) -> None:
         now = time.monotonic()
