@@ -27,6 +27,7 @@ play`` / ``ros2 bag info`` run): rosbags writes no ``topic_type_hash`` channel m
 schema text without the .msg comments, ``ros_distro: rosbags`` and its own library string.
 Those fields are checked against rosbag2's rule instead of rosbags' bag.
 """
+import functools
 import io
 import os
 import re
@@ -48,7 +49,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
 from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
@@ -132,13 +133,15 @@ def make_message(topic, k):
     return m
 
 
+@functools.lru_cache(maxsize=None)
 def messages():
-    """(topic, log time [ns], CDR bytes), interleaved over the topics."""
+    """(topic, log time [ns], CDR bytes), interleaved over the topics. Made once: rclpy's
+    serialiser leaves alignment padding uninitialised, so two runs differ in those bytes."""
     out = []
     for k in range(PER_TOPIC):
         for i, topic in enumerate(TOPICS):
             out.append((topic, T0 + k * 10_000_000 + i * 1000, serialize(make_message(topic, k))))
-    return out
+    return tuple(out)
 
 
 def rosbags_qos(p):
@@ -235,22 +238,26 @@ def _uint(node, key):
     return value
 
 
-def decode_qos(node):
-    """convert<rclcpp::QoS>::decode (qos.cpp, jazzy) for the v9 form."""
+def decode_qos(node, ordered=True):
+    """convert<rclcpp::QoS>::decode (qos.cpp, jazzy) for the v9 form; ``ordered``: also in
+    the key order of its encode (what rosbag2 writes; rosbags sorts the keys)."""
     assert isinstance(node, dict), node
-    assert list(node) == QOS_KEYS, f'QoS keys {list(node)} (rosbag2 encodes {QOS_KEYS})'
+    keys = list(node) if ordered else sorted(node)
+    want = QOS_KEYS if ordered else sorted(QOS_KEYS)
+    assert keys == want, f'QoS keys {list(node)} (rosbag2 encodes {QOS_KEYS})'
     for policy, names in QOS_NAMES.items():
         assert node[policy] in names, f'{policy}: {node[policy]!r}'
     _uint(node, 'depth')
     for d in ('deadline', 'lifespan', 'liveliness_lease_duration'):
-        assert list(node[d]) == ['sec', 'nsec']
+        assert (list(node[d]) if ordered else sorted(node[d])) == (
+            ['sec', 'nsec'] if ordered else ['nsec', 'sec'])
         _uint(node[d], 'sec')
         _uint(node[d], 'nsec')
     assert isinstance(node['avoid_ros_namespace_conventions'], bool)
     return node
 
 
-def decode_bag_metadata(node):
+def decode_bag_metadata(node, ordered=True):
     """A strict port of YAML::convert<rosbag2_storage::BagMetadata>::decode (yaml.hpp, jazzy):
     every key the reader reads for version 9 must be there, with the type it converts to.
     Returns ``node`` (a bare BagMetadata mapping)."""
@@ -270,7 +277,7 @@ def decode_bag_metadata(node):
         assert isinstance(md['offered_qos_profiles'], list), \
             'v9 offered_qos_profiles must be a YAML sequence, not a string'
         for q in md['offered_qos_profiles']:
-            decode_qos(q)
+            decode_qos(q, ordered)
         _uint(t, 'message_count')
     paths = node.get('relative_file_paths')
     assert isinstance(paths, list) and all(isinstance(p, str) for p in paths)
@@ -330,11 +337,13 @@ def check_rosbag2_file(path, bag_dir):
             'serialized_metadata must be the bare BagMetadata (MetadataIo::serialize_metadata)'
         assert list(node) == BAG_METADATA_KEYS
         decoded.append(decode_bag_metadata(node))
-    for s in of_type(records, Schema):
+    for s in {s.id: s for s in of_type(records, Schema)}.values():
         assert s.encoding == 'ros2msg' and s.name.count('/msg/') == 1
         assert s.data.decode('utf-8') == rosbag2_full_text(s.name)
     schemas = {s.id: s for s in of_type(records, Schema)}
-    for c in of_type(records, Channel):
+    # chunks repeat the channel records: check each distinct one once
+    for c in {(c.id, tuple(sorted(c.metadata.items()))): c
+              for c in of_type(records, Channel)}.values():
         assert c.message_encoding == 'cdr'
         assert sorted(c.metadata) == ['offered_qos_profiles', 'topic_type_hash']
         qos = yaml.safe_load(c.metadata['offered_qos_profiles'])
@@ -356,11 +365,11 @@ def rosidl_hash(typename):
     return next(h['hash_string'] for h in data['type_hashes'] if h['type_name'] == typename)
 
 
-def metadata_yaml(bag):
+def metadata_yaml(bag, ordered=True):
     with open(os.path.join(bag, 'metadata.yaml'), encoding='utf-8') as f:
         data = yaml.safe_load(f)
     assert list(data) == ['rosbag2_bagfile_information']   # MetadataIo::write_metadata
-    return decode_bag_metadata(data['rosbag2_bagfile_information'])
+    return decode_bag_metadata(data['rosbag2_bagfile_information'], ordered)
 
 
 # -- the tests -------------------------------------------------------------------------------
@@ -391,7 +400,7 @@ def test_header_schemas_channels_messages_match_rosbags_and_rosbag2(bags):
         # rosbags generates the text without the .msg comments; rosbag2 (the authority)
         # stores the installed files verbatim
         assert s.data.decode() == rosbag2_full_text(name)
-        assert sections(s.data.decode()) == sections(s_ref[name].data.decode())
+        assert sections(s.data.decode(), name) == sections(s_ref[name].data.decode(), name)
 
     c_mine = {c.topic: c for c in of_type(mine, Channel)}
     c_ref = {c.topic: c for c in of_type(ref, Channel)}
@@ -404,7 +413,9 @@ def test_header_schemas_channels_messages_match_rosbags_and_rosbag2(bags):
         # topic_type_hash
         assert sorted(r.metadata) == ['offered_qos_profiles']
         assert sorted(c.metadata) == ['offered_qos_profiles', 'topic_type_hash']
-        assert c.metadata['offered_qos_profiles'] == r.metadata['offered_qos_profiles']
+        # same profiles; rosbags dumps the keys sorted, rosbag2 in encode's order
+        assert (yaml.safe_load(c.metadata['offered_qos_profiles'])
+                == yaml.safe_load(r.metadata['offered_qos_profiles']))
         assert yaml.safe_load(c.metadata['offered_qos_profiles']) == TOPICS[topic][1]
         assert c.metadata['topic_type_hash'] == rosidl_hash(TOPICS[topic][0])
 
@@ -429,17 +440,17 @@ def s_mine_name(records, channel):
     return next(s.name for s in of_type(records, Schema) if s.id == channel.schema_id)
 
 
-def sections(text):
-    """A ros2msg text as {type name: its definition without comments or blank lines}
-    (rosbags generates the text without comments, in another dependency order)."""
-    out, name = {}, ''
+def sections(text, root):
+    """A ros2msg text as {pkg/msg/Type: (constants, fields)} as rosbags' .msg parser reads
+    each section (rosbags generates the text without comments and default values, with fully
+    qualified field types, in another dependency order: equal definitions all the same)."""
+    out, name = {}, root
     for part in text.split(SEPARATOR + '\n'):
         if part.startswith('MSG: '):
-            name, _, part = part.partition('\n')
-            name = name[5:].replace('/msg/', '/')
-        lines = (re.sub(r'\s+', ' ', line.split('#', 1)[0]).strip()
-                 for line in part.splitlines())
-        out[name] = [line for line in lines if line]
+            header, _, part = part.partition('\n')
+            pkg, typ = header[5:].replace('/msg/', '/').split('/')
+            name = f'{pkg}/msg/{typ}'
+        out[name] = get_types_from_msg(part, name)[name]
     return out
 
 
@@ -455,7 +466,7 @@ def test_rosbag2_metadata_record_decodes_as_rosbag2_does(bags):
     # rosbags dumps the keys sorted; rosbag2 (and we) in convert<BagMetadata>::encode's order
     assert sorted(node_ref) == sorted(BAG_METADATA_KEYS)
     assert list(node) == BAG_METADATA_KEYS, f'top-level keys {list(node)}'
-    decode_bag_metadata(node_ref)
+    decode_bag_metadata(node_ref, ordered=False)
     decode_bag_metadata(node)
     for key in ('version', 'storage_identifier', 'duration', 'starting_time', 'message_count',
                 'compression_format', 'compression_mode'):
@@ -473,7 +484,7 @@ def test_rosbag2_metadata_record_decodes_as_rosbag2_does(bags):
     assert check_rosbag2_file(our_file, str(ours)) == node
     assert node == metadata_yaml(str(ours))
     # rosbags' own metadata.yaml agrees with ours field by field
-    their_yaml = metadata_yaml(str(theirs))
+    their_yaml = metadata_yaml(str(theirs), ordered=False)
     for key in ('version', 'storage_identifier', 'duration', 'starting_time', 'message_count',
                 'topics_with_message_count', 'compression_format', 'compression_mode'):
         assert node[key] == their_yaml[key], key
@@ -503,7 +514,7 @@ def test_our_bag_reads_with_rosbags_and_mcap_ros2(bags):
 
 
 def test_split_bag_every_file_conforms(tmp_path):
-    bag = write_ours(tmp_path / 'split', split_size_bytes=2000, chunk_size_bytes=512)
+    bag = write_ours(tmp_path / 'split', split_duration_s=0.015, chunk_size_bytes=1024)
     files = bag_files(str(bag))
     assert len(files) >= 3
     meta = metadata_yaml(str(bag))
@@ -518,7 +529,7 @@ def test_split_bag_every_file_conforms(tmp_path):
 
 def test_recovered_bag_conforms(tmp_path):
     bag = tmp_path / 'crashed'
-    w = BagWriter(str(bag), fsync=False, split_size_bytes=3000, chunk_size_bytes=512,
+    w = BagWriter(str(bag), fsync=False, split_duration_s=0.015, chunk_size_bytes=1024,
                   flush_interval_s=0.0)
     w.open()
     for topic, (typename, qos) in TOPICS.items():

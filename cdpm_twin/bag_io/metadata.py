@@ -1,7 +1,19 @@
-"""rosbag2 ``metadata.yaml`` (bag format version 9), as ``ros2 bag info`` reads it.
+"""rosbag2 bag metadata (bag format version 9): ``metadata.yaml`` and the MCAP record.
 
-The file is always replaced atomically (write a temporary file, fsync, rename), so a crash
-leaves either the old or the new version, never half of one.
+rosbag2 Jazzy keeps one BagMetadata in two places (read in github.com/ros2/rosbag2, branch
+``jazzy``: rosbag2_storage/src/rosbag2_storage/metadata_io.cpp,
+rosbag2_storage/include/rosbag2_storage/yaml.hpp, rosbag2_storage_mcap/src/mcap_storage.cpp):
+
+* ``metadata.yaml``: the mapping under the single key ``rosbag2_bagfile_information``
+  (``MetadataIo::write_metadata``);
+* each .mcap file: a metadata record named ``rosbag2`` whose only key ``serialized_metadata``
+  holds the *bare* mapping, top-level ``version``, ``storage_identifier`` ...
+  (``MCAPStorage::update_metadata``; ``read_metadata`` decodes it with
+  ``convert<BagMetadata>::decode``, which fails on the wrapped form). :func:`serialize_metadata`.
+
+The keys and their order are those of ``convert<BagMetadata>::encode``; the decoder requires
+every one of them for version 9. metadata.yaml is always replaced atomically (write a
+temporary file, fsync, rename), so a crash leaves either the old or the new version.
 """
 from __future__ import annotations
 
@@ -14,7 +26,10 @@ import yaml
 from .qos import normalise_qos_list
 
 METADATA_FILE = 'metadata.yaml'
-BAG_VERSION = 9
+METADATA_KEY = 'rosbag2_bagfile_information'   #: metadata.yaml's only top-level key
+RECORD_NAME = 'rosbag2'                        #: name of the MCAP metadata record
+RECORD_KEY = 'serialized_metadata'             #: its only key (Jazzy; Iron wrote ROS_DISTRO)
+BAG_VERSION = 9                                #: BagMetadata::version in Jazzy
 STORAGE_ID = 'mcap'
 ROS_DISTRO = 'jazzy'
 
@@ -44,7 +59,8 @@ class FileInfo:
 def build_metadata(topics: List[TopicInfo], files: List[FileInfo], *,
                    compression_format: str = '', compression_mode: str = '',
                    custom_data: Optional[Dict[str, str]] = None) -> Dict[str, Any]:
-    """The metadata.yaml mapping. Bag start/duration are taken over the files with messages."""
+    """The bare BagMetadata mapping (as in the MCAP record; metadata.yaml nests it under
+    :data:`METADATA_KEY`). Bag start/duration [ns] are taken over the files with messages."""
     with_msgs = [f for f in files if f.message_count]
     start = min((f.starting_time_ns for f in with_msgs), default=0)
     end = max((f.starting_time_ns + f.duration_ns for f in with_msgs), default=0)
@@ -82,20 +98,29 @@ def build_metadata(topics: List[TopicInfo], files: List[FileInfo], *,
         'custom_data': dict(custom_data) if custom_data else None,
         'ros_distro': ROS_DISTRO,
     }
-    return {'rosbag2_bagfile_information': info}
+    return info
 
 
 def dump_metadata(metadata: Dict[str, Any]) -> str:
-    """YAML text of a metadata mapping (key order kept, as rosbag2 writes it)."""
+    """YAML text of a mapping (key order kept, as rosbag2 writes it)."""
     return yaml.safe_dump(metadata, default_flow_style=False, sort_keys=False)
 
 
+def serialize_metadata(metadata: Dict[str, Any]) -> str:
+    """``serialized_metadata`` of the ``rosbag2`` MCAP record: the bare BagMetadata YAML
+    (``MetadataIo::serialize_metadata`` / ``MCAPStorage::update_metadata``)."""
+    if METADATA_KEY in metadata:
+        raise ValueError(f'serialize the bare BagMetadata, not the {METADATA_KEY} wrapper')
+    return dump_metadata(metadata)
+
+
 def write_metadata(bag_dir: str, metadata: Dict[str, Any], *, fsync: bool = True) -> str:
-    """Atomically replace ``bag_dir/metadata.yaml``; returns its path."""
+    """Atomically replace ``bag_dir/metadata.yaml`` with the bare mapping ``metadata``
+    (from :func:`build_metadata`) under :data:`METADATA_KEY`; returns the file's path."""
     path = os.path.join(bag_dir, METADATA_FILE)
     tmp = path + '.tmp'
     with open(tmp, 'w', encoding='utf-8') as f:
-        f.write(dump_metadata(metadata))
+        f.write(dump_metadata({METADATA_KEY: metadata}))
         f.flush()
         if fsync:
             os.fsync(f.fileno())
@@ -106,12 +131,12 @@ def write_metadata(bag_dir: str, metadata: Dict[str, Any], *, fsync: bool = True
 
 
 def read_metadata(bag_dir: str) -> Optional[Dict[str, Any]]:
-    """The ``rosbag2_bagfile_information`` mapping, or None if missing or unreadable."""
+    """The bare mapping of ``bag_dir/metadata.yaml``, or None if missing or unreadable."""
     path = os.path.join(bag_dir, METADATA_FILE)
     try:
         with open(path, encoding='utf-8') as f:
             data = yaml.safe_load(f)
-        return data['rosbag2_bagfile_information']
+        return data[METADATA_KEY]
     except (OSError, yaml.YAMLError, KeyError, TypeError):
         return None
 

@@ -3,13 +3,21 @@
 rosbag2 stores, per message type, an MCAP schema named like ``sensor_msgs/msg/JointState``
 with encoding ``ros2msg`` whose data is the type's .msg text followed by every dependency,
 each after a separator line of 80 ``=`` and a line ``MSG: pkg/Type``.
-Definitions come from rosbags' built-in Jazzy typestore; a type it does not know is loaded
-from the installed ``share/<pkg>/msg/<Type>.msg`` files (AMENT_PREFIX_PATH and sys.prefix).
+
+The schema text is built as rosbag2 Jazzy builds it (port of
+``LocalMessageDefinitionSource::get_full_text``,
+rosbag2_cpp/src/rosbag2_cpp/message_definitions/local_message_definition_source.cpp, branch
+``jazzy``): the installed .msg files verbatim, comments included, dependencies depth first in
+sorted order, named as the .msg writes them. Where a file is not installed the text comes from
+rosbags' Jazzy typestore (equivalent definitions without comments). Field definitions and type
+hashes come from that typestore; a type it does not know is loaded from the installed
+``share/<pkg>/msg/<Type>.msg`` files (AMENT_PREFIX_PATH and sys.prefix).
 """
 from __future__ import annotations
 
 import functools
 import os
+import re
 import sys
 import threading
 from dataclasses import dataclass
@@ -20,6 +28,13 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 SCHEMA_ENCODING = 'ros2msg'
 MESSAGE_ENCODING = 'cdr'
 HEADER_TYPE = 'std_msgs/msg/Header'
+SEPARATOR = '=' * 80
+
+# The regular expressions and primitive names of local_message_definition_source.cpp.
+_PACKAGE_TYPENAME = re.compile(r'^([a-zA-Z0-9_]+)/(?:msg/|srv/)?([a-zA-Z0-9_]+)$')
+_MSG_FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
+_PRIMITIVES = frozenset(('bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
+                         'uint16', 'int32', 'uint32', 'int64', 'uint64', 'string'))
 
 _lock = threading.Lock()
 _store = None
@@ -93,6 +108,41 @@ def _names_in(detail) -> List[str]:
     return out
 
 
+def _msg_dependencies(text: str, package: str) -> List[str]:
+    """Non-primitive field types of a .msg text, sorted (rosbag2 keeps them in a std::set)."""
+    deps = set()
+    for match in _MSG_FIELD_TYPE.finditer(text):
+        name = match.group(1)
+        if name not in _PRIMITIVES:
+            deps.add(name if '/' in name else f'{package}/{name}')
+    return sorted(deps)
+
+
+def rosbag2_full_text(typename: str) -> Optional[str]:
+    """The ``ros2msg`` schema text rosbag2 Jazzy writes for ``typename``, from the installed
+    .msg files; None if one of them is not installed."""
+    seen: set = set()
+
+    def append(name: str) -> Optional[str]:
+        match = _PACKAGE_TYPENAME.match(name)
+        if match is None:
+            return None
+        path = _find_msg_file(f'{match.group(1)}/msg/{match.group(2)}')
+        if path is None:
+            return None
+        with open(path, encoding='utf-8', newline='') as f:
+            result = f.read()
+        for dep in _msg_dependencies(result, match.group(1)):
+            if dep not in seen:
+                seen.add(dep)
+                text = append(dep)
+                if text is None:
+                    return None
+                result += f'\n{SEPARATOR}\nMSG: {dep}\n' + text
+        return result
+    return append(typename)
+
+
 @functools.lru_cache(maxsize=None)
 def message_definition(typename: str) -> MessageDefinition:
     """The :class:`MessageDefinition` of ``typename`` (``pkg/msg/Type``).
@@ -104,7 +154,9 @@ def message_definition(typename: str) -> MessageDefinition:
     store = typestore()
     if typename not in store.fielddefs:
         _register_from_share(typename)
-    text, _fmt = store.generate_msgdef(typename, ros_version=2)
+    text = rosbag2_full_text(typename)
+    if text is None:
+        text, _fmt = store.generate_msgdef(typename, ros_version=2)
     rihs01 = store.hash_rihs01(typename)
     fields = store.fielddefs[typename][1]
     leading = bool(fields) and fields[0][1][1] == HEADER_TYPE

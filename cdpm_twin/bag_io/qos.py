@@ -76,10 +76,12 @@ def normalise_qos_list(profiles: Iterable[Mapping[str, Any]]) -> List[QosDict]:
 
 
 def dump_qos_yaml(profiles: Iterable[Mapping[str, Any]]) -> str:
-    """The YAML string rosbag2 puts in an MCAP channel's ``offered_qos_profiles`` metadata."""
+    """The YAML string rosbag2 puts in an MCAP channel's ``offered_qos_profiles`` metadata:
+    ``serialize_rclcpp_qos_vector`` (rosbag2_storage/src/rosbag2_storage/qos.cpp, jazzy) dumps
+    a YAML sequence, so no profile is ``[]``, not an empty string."""
     profiles = normalise_qos_list(profiles)
     if not profiles:
-        return ''
+        return '[]'
     return yaml.safe_dump(profiles, default_flow_style=False, sort_keys=False).strip()
 
 

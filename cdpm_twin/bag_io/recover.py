@@ -4,14 +4,20 @@ A recorder killed with ``kill -9`` (or a machine that lost power) leaves .mcap f
 without summary and footer, a last chunk cut short, and a metadata.yaml with stale counts (or
 none). Recovery, file by file:
 
-1. a file whose footer, closing magic and summary statistics are intact is kept as it is;
+1. a file whose footer, closing magic and summary statistics are intact, and whose ``rosbag2``
+   metadata records rosbag2 can decode (bare BagMetadata, see :mod:`.metadata`), is kept as it
+   is;
 2. any other file is read with the tolerant streaming reader
    (:func:`cdpm_twin.bag_io.reader.scan_mcap`), which keeps every complete chunk (CRC
    checked) and stops cleanly at the damaged tail; the complete records are rewritten into
-   ``<file>.recover.tmp`` with a proper summary and footer, fsynced, and atomically renamed
-   over the original;
+   ``<file>.recover.tmp``;
 3. metadata.yaml is rebuilt from what the files really hold: topics (type, offered QoS and
-   type hash from the channels), true message counts, start times and durations.
+   type hash from the channels), true message counts, start times and durations; each
+   rewritten file then gets that metadata as its ``rosbag2`` record (rosbag2's reader needs it),
+   a summary and footer, is fsynced and atomically renamed over the original.
+
+So a file closed by a writer from before issue 15 (``serialized_metadata`` wrapped in
+``rosbag2_bagfile_information:``, which ``ros2 bag info`` cannot read) is rewritten too.
 
 Recovering a bag twice is harmless (the second run finds every file intact). A file that
 does not even start with the MCAP magic is left untouched and left out of metadata.yaml,
@@ -28,12 +34,14 @@ import glob
 import os
 import sys
 from dataclasses import dataclass, field
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
+import yaml
 from mcap.reader import make_reader
 from mcap.records import Message
 
-from .metadata import FileInfo, TopicInfo, build_metadata, read_metadata, write_metadata
+from .metadata import (METADATA_KEY, RECORD_KEY, RECORD_NAME, FileInfo, TopicInfo,
+                       build_metadata, read_metadata, serialize_metadata, write_metadata)
 from .msgdefs import message_definition
 from .qos import parse_qos_yaml
 from .reader import MAGIC, ScanState, bag_files, file_summary_ok, scan_mcap
@@ -141,8 +149,31 @@ def _count_intact(path: str, acc: _Accumulator) -> FileReport:
     return FileReport(path, 'intact', n, os.path.getsize(path))
 
 
-def _rebuild(path: str, acc: _Accumulator, chunk_size: int, fsync: bool) -> FileReport:
-    """Rewrite the complete records of ``path`` into a proper MCAP file, atomically."""
+def rosbag2_record_ok(path: str) -> bool:
+    """True if ``path`` (a complete file) has ``rosbag2`` metadata records in its summary index
+    and each holds ``serialized_metadata`` as the bare BagMetadata rosbag2 Jazzy decodes
+    (top-level ``version``; MCAPStorage::read_metadata)."""
+    try:
+        with open(path, 'rb') as f:
+            records = [m for m in make_reader(f).iter_metadata() if m.name == RECORD_NAME]
+        if not records:
+            return False
+        for m in records:
+            node = yaml.safe_load(m.metadata.get(RECORD_KEY, ''))
+            if not isinstance(node, dict) or 'version' not in node or METADATA_KEY in node:
+                return False
+        return True
+    except Exception:  # unreadable summary or YAML: rewrite the file
+        return False
+
+
+_Pending = Tuple[McapFile, str, str]   # (unfinished file, its tmp path, final path)
+
+
+def _rebuild(path: str, acc: _Accumulator, chunk_size: int,
+             pending: List[_Pending]) -> FileReport:
+    """Copy the complete records of ``path`` into ``<path>.recover.tmp``, left unfinished in
+    ``pending`` until the bag's metadata is known (:func:`_finish_pending`)."""
     tmp = path + TMP_SUFFIX
     if os.path.exists(tmp):
         os.remove(tmp)
@@ -170,18 +201,27 @@ def _rebuild(path: str, acc: _Accumulator, chunk_size: int, fsync: bool) -> File
                 entry = channels[rec.channel_id] = (new_id, ch.topic, info)
             out.write(entry[1], rec.data, rec.log_time, rec.publish_time, rec.sequence)
             entry[2].message_count += 1
-        out.finish(None, fsync=fsync)
     except BaseException:
         out.abandon()
         os.remove(tmp)
         raise
-    os.replace(tmp, path)
+    pending.append((out, tmp, path))
     info = out.file_info()
     info.path = os.path.basename(path)
     acc.files.append(info)
     dropped = max(0, state.size - state.valid_bytes) if not state.complete else 0
     return FileReport(path, 'rebuilt', out.message_count, state.size, dropped,
                       state.error or '')
+
+
+def _finish_pending(pending: List[_Pending], metadata: dict, fsync: bool) -> None:
+    """Give each rewritten file the bag's ``rosbag2`` record, summary and footer; rename it
+    over the original."""
+    text = serialize_metadata(metadata)
+    for out, tmp, path in pending:
+        out.finish(text, fsync=fsync)
+        os.replace(tmp, path)
+    pending.clear()
 
 
 def recover_bag(path: str, *, force: bool = False,
@@ -204,19 +244,27 @@ def recover_bag(path: str, *, force: bool = False,
     old_meta = read_metadata(path)
     report = RecoveryReport(bag=os.path.abspath(path), had_metadata=old_meta is not None)
     acc = _Accumulator(old_meta)
-    for f in files:
-        size = os.path.getsize(f)
-        if not force and file_summary_ok(f):
-            report.files.append(_count_intact(f, acc))
-            continue
-        with open(f, 'rb') as fh:
-            head = fh.read(len(MAGIC))
-        if len(head) == len(MAGIC) and head != MAGIC:
-            report.files.append(FileReport(f, 'skipped', 0, size, 0, 'not an MCAP file'))
-            continue
-        report.files.append(_rebuild(f, acc, chunk_size_bytes, fsync))
-    custom = (old_meta or {}).get('custom_data') or None
-    meta = build_metadata(list(acc.topics.values()), acc.files, custom_data=custom)
+    pending: List[_Pending] = []
+    try:
+        for f in files:
+            size = os.path.getsize(f)
+            if not force and file_summary_ok(f) and rosbag2_record_ok(f):
+                report.files.append(_count_intact(f, acc))
+                continue
+            with open(f, 'rb') as fh:
+                head = fh.read(len(MAGIC))
+            if len(head) == len(MAGIC) and head != MAGIC:
+                report.files.append(FileReport(f, 'skipped', 0, size, 0, 'not an MCAP file'))
+                continue
+            report.files.append(_rebuild(f, acc, chunk_size_bytes, pending))
+        custom = (old_meta or {}).get('custom_data') or None
+        meta = build_metadata(list(acc.topics.values()), acc.files, custom_data=custom)
+        _finish_pending(pending, meta, fsync)
+    finally:
+        for out, tmp, _path in pending:   # left only if something failed
+            out.abandon()
+            if os.path.exists(tmp):
+                os.remove(tmp)
     write_metadata(path, meta, fsync=fsync)
     report.messages_per_topic = {t.name: t.message_count for t in acc.topics.values()}
     return report

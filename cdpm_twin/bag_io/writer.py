@@ -2,8 +2,15 @@
 
 A bag is a directory ``NAME/`` holding ``metadata.yaml`` and ``NAME_0.mcap``,
 ``NAME_1.mcap`` ... (one more per split). Each file is an MCAP file in the ``ros2`` profile as
-rosbag2 writes it: one ``ros2msg`` schema per type, one ``cdr`` channel per topic with the
-publishers' offered QoS in the channel metadata, chunked messages, and a summary at the end.
+rosbag2 Jazzy's MCAP storage plugin writes it (rosbag2_storage_mcap/src/mcap_storage.cpp,
+github.com/ros2/rosbag2 branch ``jazzy``): one ``ros2msg`` schema per type (the .msg text as
+rosbag2_cpp's LocalMessageDefinitionSource builds it, :mod:`.msgdefs`), one ``cdr`` channel per
+topic whose metadata holds ``offered_qos_profiles`` (v9 YAML) and ``topic_type_hash``
+(``create_topic``), messages with sequence 0 (``write_lock_free``), chunked, a ``rosbag2``
+metadata record with the bare BagMetadata when the file is opened and again before it is closed
+(``SequentialWriter::open``/``switch_to_next_storage``/``close`` call ``update_metadata``), and
+a summary at the end. test/test_bag_conformance.py checks every record against rosbags' Writer
+and that source.
 
 Crash behaviour (why the knobs exist): the open chunk lives in memory. The writer closes the
 chunk and hands it to the OS when it reaches ``chunk_size_bytes`` or when
@@ -32,11 +39,14 @@ from typing import Callable, Dict, Iterable, List, Mapping, Optional
 from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
-from .metadata import FileInfo, TopicInfo, build_metadata, dump_metadata, write_metadata
+from .metadata import (RECORD_KEY, RECORD_NAME, FileInfo, TopicInfo, build_metadata,
+                       serialize_metadata, write_metadata)
 from .msgdefs import MESSAGE_ENCODING, MessageDefinition, message_definition
 from .qos import dump_qos_yaml
 
 PROFILE = 'ros2'
+#: Free-form writer name in the MCAP header; rosbag2 writes libmcap's ("libmcap 1.3.0" in
+#: Jazzy's mcap_vendor) and reads none. We name ourselves, as rosbags does ("rosbags-0.11.9").
 LIBRARY = 'cdpm_twin.bag_io'
 DEFAULT_CHUNK_SIZE = 32 * 1024          # bytes
 DEFAULT_FLUSH_INTERVAL_S = 0.25          # s
@@ -100,7 +110,6 @@ class McapFile:
         self._writer.start(profile=PROFILE, library=LIBRARY)
         self._schemas: Dict[str, int] = {}
         self._channels: Dict[str, int] = {}
-        self._sequence: Dict[int, int] = {}
         self.message_count = 0
         self.counts: Dict[str, int] = {}
         self.start_ns: Optional[int] = None
@@ -125,7 +134,6 @@ class McapFile:
             topic=topic, message_encoding=message_encoding, schema_id=schema_id,
             metadata=dict(metadata))
         self._channels[topic] = channel_id
-        self._sequence[channel_id] = 0
         self.counts[topic] = 0
         return channel_id
 
@@ -137,11 +145,10 @@ class McapFile:
         return self.register_channel(topic, MESSAGE_ENCODING, schema_id, metadata)
 
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int,
-              sequence: Optional[int] = None) -> None:
-        """Append one message; ``sequence`` defaults to a per-channel counter from 1."""
+              sequence: int = 0) -> None:
+        """Append one message (times in ns). ``sequence`` is 0 as rosbag2 writes it
+        (``write_lock_free``); recovery passes the one of the copied message."""
         channel_id = self._channels[topic]
-        if sequence is None:
-            sequence = self._sequence[channel_id] = self._sequence[channel_id] + 1
         self._writer.add_message(channel_id=channel_id, log_time=log_time_ns, data=data,
                                  publish_time=publish_time_ns, sequence=sequence & 0xFFFFFFFF)
         self.message_count += 1
@@ -167,14 +174,19 @@ class McapFile:
             if not self.closed:
                 os.fsync(self._stream.fileno())
 
+    def add_rosbag2_metadata(self, serialized_metadata: str) -> None:
+        """Write a ``rosbag2`` metadata record (indexed in the summary, where rosbag2's reader
+        finds it); ``serialized_metadata`` from :func:`.metadata.serialize_metadata`."""
+        self._writer.add_metadata(RECORD_NAME, {RECORD_KEY: serialized_metadata})
+
     def finish(self, serialized_metadata: Optional[str] = None, fsync: bool = True) -> None:
         """Write the remaining chunk, rosbag2's metadata record, summary and footer; close."""
         if self.closed:
             return
         self._writer.flush()
         if serialized_metadata is not None:
-            # rosbag2 stores its metadata in each file too (record name 'rosbag2').
-            self._writer.add_metadata('rosbag2', {'serialized_metadata': serialized_metadata})
+            # rosbag2 decodes every 'rosbag2' record of a file in order: this last one wins.
+            self.add_rosbag2_metadata(serialized_metadata)
         self._writer.finish()
         self._stream.flush()
         with self._os_lock:
@@ -310,7 +322,7 @@ class BagWriter:
                 return
             self._closed = True
             if self._file is not None:
-                self._file.finish(dump_metadata(self._metadata()), fsync=self.fsync)
+                self._file.finish(serialize_metadata(self._metadata()), fsync=self.fsync)
                 self._closed_files.append(self._file.file_info())
                 self._file = None
             self._write_metadata()
@@ -426,6 +438,8 @@ class BagWriter:
         path = os.path.join(self.path, f'{self.name}_{index}.mcap')
         self._file = McapFile(path, chunk_size=self.chunk_size_bytes,
                               compression=self.compression)
+        # As rosbag2 does on opening a file (before re-creating the topics after a split).
+        self._file.add_rosbag2_metadata(serialize_metadata(self._metadata()))
         for t in self._topics.values():
             self._register(self._file, t)
         # The header goes to disk at once, so that the file is recognisably MCAP.
@@ -448,7 +462,7 @@ class BagWriter:
 
     def _split(self) -> None:
         old = self._file
-        old.finish(dump_metadata(self._metadata()), fsync=self.fsync)
+        old.finish(serialize_metadata(self._metadata()), fsync=self.fsync)
         self._closed_files.append(old.file_info())
         self._open_file()
         self._write_metadata()
