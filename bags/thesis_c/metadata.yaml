@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 4952071287
+    nanoseconds: 5875221622
   starting_time:
-    nanoseconds_since_epoch: 1797229117514538691
-  message_count: 600
+    nanoseconds_since_epoch: 1797583790578696317
+  message_count: 609
   topics_with_message_count:
   - topic_metadata:
       name: /approved_setpoints
@@ -94,7 +94,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-    message_count: 15
+    message_count: 24
   - topic_metadata:
       name: /markers
       type: visualization_msgs/msg/MarkerArray
@@ -190,10 +190,10 @@ rosbag2_bagfile_information:
   files:
   - path: thesis_c_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797229117514538691
+      nanoseconds_since_epoch: 1797583790578696317
     duration:
-      nanoseconds: 4952071287
-    message_count: 600
+      nanoseconds: 5875221622
+    message_count: 609
   custom_data:
     recorder: cdpm_twin
   ros_distro: jazzy

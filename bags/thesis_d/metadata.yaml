@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 4000565482
+    nanoseconds: 4453335496
   starting_time:
-    nanoseconds_since_epoch: 1797229128049424087
-  message_count: 556
+    nanoseconds_since_epoch: 1797583801838998713
+  message_count: 564
   topics_with_message_count:
   - topic_metadata:
       name: /candidate_setpoints
@@ -153,7 +153,7 @@ rosbag2_bagfile_information:
           nsec: 854775807
         avoid_ros_namespace_conventions: false
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
-    message_count: 14
+    message_count: 22
   - topic_metadata:
       name: /markers
       type: visualization_msgs/msg/MarkerArray
@@ -205,10 +205,10 @@ rosbag2_bagfile_information:
   files:
   - path: thesis_d_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797229128049424087
+      nanoseconds_since_epoch: 1797583801838998713
     duration:
-      nanoseconds: 4000565482
-    message_count: 556
+      nanoseconds: 4453335496
+    message_count: 564
   custom_data:
     recorder: cdpm_twin
   ros_distro: jazzy
