@@ -4,7 +4,8 @@ One concept per module, none imports rclpy at import time except :mod:`.replay`:
 
 * :mod:`.qos` — offered-QoS profiles as rosbag2 stores them.
 * :mod:`.msgdefs` — ``ros2msg`` message definitions and type hashes.
-* :mod:`.metadata` — ``metadata.yaml`` (bag format version 9), written atomically.
+* :mod:`.metadata` — BagMetadata (version 9): ``metadata.yaml`` (atomic) and the ``rosbag2``
+  MCAP record.
 * :mod:`.writer` — :class:`~.writer.BagWriter`: small chunks, periodic flush + fsync, splits.
 * :mod:`.reader` — tolerant MCAP scanning and :func:`~.reader.read_bag_messages`.
 * :mod:`.recover` — :func:`~.recover.recover_bag` and the ``main_recover`` CLI.
