@@ -13,6 +13,9 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 # and CI's, or parallel helpers) never see each other's nodes.
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
 os.environ.setdefault('ROS_LOG_DIR', os.path.join(tempfile.gettempdir(), 'cdpm_twin_ros_log'))
+# The monitors' default state files (the last approved pose, per user) of this session only:
+# a test never starts from a pose approved by another run, nor touches the user's own
+os.environ['XDG_STATE_HOME'] = tempfile.mkdtemp(prefix='cdpm_twin_state_')
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 # every process of the tests with the suite's 1 s DDS participant lease (node_runner sets it
 # for the nodes too): a killed process is dropped by its peers within ~1 s, not 20 s

@@ -40,13 +40,28 @@ def node_env(domain_id: int | None = None) -> dict:
     return env
 
 
+def commissioning_args(log_path: str, pose=None) -> list[str]:
+    """`-p` arguments that commission a monitor the documented way: `initial_pose` (default
+    WARMUP_POSE, where every test starts) and a state file of its own beside its log (a test
+    never inherits another test's last approved pose)."""
+    from cdpm_twin.nodes.bringup import commissioning_parameters
+    params = commissioning_parameters(WARMUP_POSE if pose is None else pose,
+                                      os.path.splitext(log_path)[0] + '.state.json')
+    return [word for key, value in params.items() for word in ('-p', f'{key}:={value}')]
+
+
 def spawn_node(module: str, params_file, log_path: str, domain_id: int | None = None,
-               extra_args=()) -> subprocess.Popen:
+               extra_args=(), commission: bool = True) -> subprocess.Popen:
     """Start cdpm_twin.nodes.<module> with a parameter file (or a list of them, e.g. for
-    twin_container); output goes to log_path."""
+    twin_container); output goes to log_path. A monitor (alone or in the container) is
+    commissioned (`commissioning_args`) unless `commission` is false or extra_args set the
+    state file."""
     from cdpm_twin.nodes.bringup import node_command
     log = open(log_path, 'w', encoding='utf-8')
     command = node_command(module, params_file) + list(extra_args)
+    if commission and module in ('safety_monitor', 'twin_container') and \
+            not any(str(a).startswith('state_file:=') for a in extra_args):
+        command += commissioning_args(log_path)
     proc = subprocess.Popen(command, cwd=REPO_ROOT, env=node_env(domain_id), stdout=log,
                             stderr=subprocess.STDOUT)
     proc.log_path = log_path

@@ -115,9 +115,17 @@ def spawn(args, log_path: str, domain_id: int | None = None, env_extra: dict | N
 
 
 def spawn_monitor(params_file: str, log_path: str, domain_id=None, parameters=None,
-                  env_extra=None, prefix=()):
+                  env_extra=None, prefix=(), commission: bool = True):
+    """The monitor in its own process; commissioned the documented way (WARMUP_POSE and a
+    state file beside its log) unless `commission` is false or `parameters` name the state
+    file."""
     args = ['-m', 'cdpm_twin.nodes.safety_monitor', '--ros-args', '--params-file', params_file]
-    for key, value in (parameters or {}).items():
+    parameters = dict(parameters or {})
+    if commission and 'state_file' not in parameters:
+        from cdpm_twin.nodes.bringup import commissioning_parameters
+        parameters = {**commissioning_parameters(
+            WARMUP_POSE, os.path.splitext(log_path)[0] + '.state.json'), **parameters}
+    for key, value in parameters.items():
         args += ['-p', f'{key}:={value}']
     return spawn(args, log_path, domain_id, env_extra, prefix)
 

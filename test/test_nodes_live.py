@@ -25,6 +25,12 @@ from cdpm_twin.nodes.messages import parse_setpoints, pose_joint_state, stamp_te
 from live_helpers import Twin, params_path, verdict_values, status_values
 
 CODES = {'a': 1, 'b': 2, 'd': 4, 'a_after_kill': 5}
+
+
+def stamp(step: int, code: int) -> tuple[int, int]:
+    """The stamp (sec, nanosec) of step `step` of the run `code`: later runs have later
+    stamps (the monitor refuses a command stamped before the last approved one of a stream)."""
+    return code * 1000 + step, code
 MAX_IN_FLIGHT = 50
 STEP_S = 0.01   # time between two trajectory steps, for the velocities X dot of run a [s]
 MANIP = thesis_manipulator()
@@ -52,7 +58,7 @@ def expected_commands():
         poses = poses_of(run[0])
         rates = rates_of(poses) if run[0] == 'a' else [None] * len(poses)
         for step, (pose, rate) in enumerate(zip(poses, rates), start=1):
-            out[stamp_text((step, code))] = {
+            out[stamp_text(stamp(step, code))] = {
                 'pose': pose.tolist(), 'rate': None if rate is None else rate.tolist()}
     return out
 
@@ -72,14 +78,14 @@ def run_lockstep(twin, name, code):
     """Send every pose of a thesis trajectory, each after the previous one's verdict."""
     verdicts = {}
     for step, pose in enumerate(poses_of(name), start=1):
-        twin.probe.pose_pub.publish(pose_joint_state(pose, (step, code)))
-        verdicts[step] = twin.probe.wait_verdict(stamp_text((step, code)), timeout=5.0)
+        twin.probe.pose_pub.publish(pose_joint_state(pose, stamp(step, code)))
+        verdicts[step] = twin.probe.wait_verdict(stamp_text(stamp(step, code)), timeout=5.0)
     return verdicts
 
 
 def check_recorded(twin, code, approved_steps):
     """The recorder saw exactly the approved steps, and found every message correct."""
-    keys = {stamp_text((k, code)) for k in approved_steps}
+    keys = {stamp_text(stamp(k, code)) for k in approved_steps}
     deadline = time.monotonic() + 5.0
     while len(twin.approved(code=code)) < len(keys) and time.monotonic() < deadline:
         time.sleep(0.02)
@@ -102,7 +108,7 @@ def test_trajectory_d_first_veto_at_step_28(twin):
     for pair in ('cable_1/cable_5', 'cable_4/cable_8'):
         assert pair in v28.message
         assert float(values[f'reason_1.pairs.{pair}']) < 0
-    assert values['stamp'] == '28.000000004' and values['criteria'] == 'collision'
+    assert values['stamp'] == stamp_text(stamp(28, CODES['d'])) and values['criteria'] == 'collision'
     # the monitor agrees with the model step by step: poses 1-27 approved; 28-92 collide;
     # 93-101 are collision-free again only because cables 1/5 and 4/8 passed through each other
     # (the thesis's tunnelling): the motion from the last approved pose 27 to them is vetoed
@@ -124,7 +130,7 @@ def test_trajectory_d_first_veto_at_step_28(twin):
     names = list(collision_model(MANIP).pair_names)
     clearances = {stamp_text(m.header.stamp): m for _, m in twin.probe.clearances}
     for step in range(1, 102):
-        msg = clearances[stamp_text((step, CODES['d']))]
+        msg = clearances[stamp_text(stamp(step, CODES['d']))]
         assert list(msg.name) == names and msg.header.frame_id == 'world'
         np.testing.assert_allclose(msg.position, report.clearances.clearance_m[step - 1],
                                    rtol=0, atol=1e-12)
@@ -144,7 +150,7 @@ def test_trajectory_b_force_closure_singular_from_step_126(twin):
     candidates = {stamp_text(m.header.stamp): m for _, m in twin.probe.candidates}
     ik = inverse_kinematics(MANIP, poses_of('b')).actuator_positions
     for step in (1, 125, 126, 201):
-        sp = parse_setpoints(candidates[stamp_text((step, CODES['b']))], 8)
+        sp = parse_setpoints(candidates[stamp_text(stamp(step, CODES['b']))], 8)
         np.testing.assert_allclose(sp.positions_m, ik[step - 1], rtol=0, atol=1e-12)
 
 
@@ -155,7 +161,7 @@ def test_trajectory_a_burst_all_approved(twin):
     then get no verdict: safe, but not what this test is about)."""
     code, poses = CODES['a'], poses_of('a')
     rates = rates_of(poses)
-    keys = [stamp_text((k, code)) for k in range(1, len(poses) + 1)]
+    keys = [stamp_text(stamp(k, code)) for k in range(1, len(poses) + 1)]
 
     def answered():
         return sum(1 for _, m in twin.probe.clearances if m.header.stamp.nanosec == code)
@@ -164,7 +170,7 @@ def test_trajectory_a_burst_all_approved(twin):
     for step, (pose, rate) in enumerate(zip(poses, rates), start=1):
         if step - answered() > MAX_IN_FLIGHT:
             twin.probe.wait_for(lambda: step - answered() <= MAX_IN_FLIGHT, timeout=10.0)
-        twin.probe.pose_pub.publish(pose_joint_state(pose, (step, code), pose_rate=rate))
+        twin.probe.pose_pub.publish(pose_joint_state(pose, stamp(step, code), pose_rate=rate))
         time.sleep(0.002)
     sent = time.perf_counter()
     twin.probe.wait_for(lambda: {stamp_text(m.header.stamp) for _, m in twin.probe.clearances}
@@ -196,10 +202,12 @@ def test_diagnostics_report_the_stream_and_go_stale(twin):
     since = time.monotonic()
     for step in range(1, 21):
         pose = poses_of('a')[step - 1]
-        twin.probe.pose_pub.publish(pose_joint_state(pose, (step, CODES['a'])))
+        twin.probe.pose_pub.publish(pose_joint_state(pose, stamp(100 + step, CODES['a'])))
         time.sleep(0.01)
-    live = twin.probe.wait_status(name, lambda s: s.level == s.OK, timeout=2.0, since=since)
-    assert float(status_values(live)['rate_hz']) > 5
+    # the status published at the first command (stale -> receiving) still counts 1 command
+    # in its 1 s window; one of the later ones must count the 100 Hz stream
+    twin.probe.wait_status(name, lambda s: s.level == s.OK
+                           and float(status_values(s)['rate_hz']) > 5, timeout=2.0, since=since)
     stale = twin.probe.wait_status(name, lambda s: s.level == s.WARN, timeout=3.0,
                                    since=time.monotonic())
     assert stale.message == 'command stream stale'
@@ -254,7 +262,7 @@ def test_no_approval_once_the_monitor_is_killed(twin):
     step = 0
     while time.monotonic() - start < 2.0:
         step = step % len(poses) + 1
-        twin.probe.pose_pub.publish(pose_joint_state(poses[step - 1], (step, code)))
+        twin.probe.pose_pub.publish(pose_joint_state(poses[step - 1], stamp(step, code)))
         time.sleep(0.01)
     time.sleep(0.3)
     candidates = [m for _, m in twin.probe.candidates if m.header.stamp.nanosec == code]

@@ -5,12 +5,13 @@ A command (7-DOF pose X, its rate X dot if given, its stamp) maps to actuator po
 the manipulator file (`rate_limits`, m/s and m/s^2) when
 - a commanded rate |q dot_i| exceeds the actuator's speed limit;
 - the implied speed |q_i - q_i,last| / (t - t_last) from the last approved command exceeds it
-  (only for consecutive commands: 0 < t - t_last <= the stream's timeout; a later command
+  (t the stamps; only within one stream: the command arrived within the stream's timeout of
+  the last approved one and its stamp is at most that much later; a command after a pause
   starts a new stream, whose first motion the driver runs at its own speed);
 - the implied acceleration |q dot_i - q dot_i,last| / (t - t_last) of two consecutive commands
   that both give rates exceeds the acceleration limit;
-- the stamp is not after the last approved command's (a duplicate or reordered command: its
-  speed is unknown, so it is refused).
+- within one stream, the stamp is not after the last approved command's (a duplicate or
+  reordered command: its speed is unknown, so it is refused).
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ class ApprovedMotion:
     positions_m: np.ndarray
     rates_mps: np.ndarray | None
     stamp_s: float
+    arrival_s: float = float('-inf')     # monotonic time it arrived
 
 
 def _limits(manipulator: Manipulator) -> tuple[np.ndarray, np.ndarray]:
@@ -51,9 +53,11 @@ def _worst(values: np.ndarray, limits: np.ndarray) -> int:
 
 
 def rate_violation(manipulator: Manipulator, positions_m, rates_mps, stamp_s: float,
-                   last: ApprovedMotion | None, stream_timeout_s: float) -> dict | None:
+                   last: ApprovedMotion | None, stream_timeout_s: float,
+                   arrival_s: float = float('inf')) -> dict | None:
     """The veto reason (criterion 'rate_limit', message, figures) of a command with actuator
-    positions (9,) m, rates (9,) m/s or None, stamp (s); None if within every limit."""
+    positions (9,) m, rates (9,) m/s or None, stamp (s), arrival (monotonic s); None if within
+    every limit."""
     speed, accel = _limits(manipulator)
     names = _names(manipulator)
 
@@ -69,8 +73,8 @@ def rate_violation(manipulator: Manipulator, positions_m, rates_mps, stamp_s: fl
             return reason(f'rate limit: {names[k]} commanded at {abs(rates[k]):.6g} m/s > '
                           f'{speed[k]:.6g} m/s', actuator=names[k], speed_mps=float(rates[k]),
                           limit_mps=float(speed[k]), source='commanded rate')
-    if last is None:
-        return None
+    if last is None or arrival_s - last.arrival_s > stream_timeout_s:
+        return None      # a new stream
     dt = stamp_s - last.stamp_s
     if not dt > 0:
         return reason(f'rate limit: stamp {stamp_s:.9f} s is not after the last approved '

@@ -40,6 +40,15 @@ class NodeProcess:
         return self.process.poll() is None
 
 
+def commissioning_parameters(pose, state_file: str) -> dict:
+    """The parameters that commission a safety monitor that knows nothing of the robot yet
+    (msg_docs/safety_monitor.md, commissioning): the pose X (7,) the machine is known to be in
+    as `initial_pose` (used while `state_file` holds no last approved pose and no measured
+    state arrives), and the state file it keeps from then on."""
+    return {'initial_pose': '[' + ', '.join(repr(float(v)) for v in pose) + ']',
+            'state_file': state_file}
+
+
 def node_command(node: str, params_file=None,
                  extra_parameters: dict | None = None) -> list[str]:
     """The command line that runs one of the package's nodes with the venv's python;

@@ -518,7 +518,7 @@ class SafetyMonitor(Node):
                          self._checker.actuator_rates(command.pose, command.pose_rate))
                 violation = rate_violation(self._manipulator, positions, rates,
                                            command.stamp_s, self._last_motion,
-                                           self._command_timeout_s)
+                                           self._command_timeout_s, now)
                 if violation is not None:
                     reasons, safe = [violation], False
             if safe:
@@ -547,7 +547,7 @@ class SafetyMonitor(Node):
             self._last_motion = ApprovedMotion(
                 positions_m=np.asarray(approved.position, dtype=float),
                 rates_mps=None if rates is None else np.asarray(rates, dtype=float),
-                stamp_s=command.stamp_s)
+                stamp_s=command.stamp_s, arrival_s=now)
         else:
             if report is not None and report.safe:
                 # a rate limit, non-finite figures or a failed state write refused it after
