@@ -5,10 +5,10 @@ sim_robot:
     manipulator_file: ""            # empty: the thesis manipulator (params/thesis_manipulator.yaml)
     # initial_pose: [5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 3.0]  # start pose X (m, rad); default: the centre pose
     rate_hz: 100.0                  # simulation step and measured_joint_states rate [Hz], in [1, 1000]
-    cable_speed_limit_mps: 0.5      # each winch [m/s], in [1e-6, 100]
-    cable_accel_limit_mps2: 2.0     # each winch [m/s^2], in [1e-6, 1000]
-    stroke_speed_limit_mps: 0.2     # prismatic joint [m/s], in [1e-6, 100]
-    stroke_accel_limit_mps2: 1.0    # prismatic joint [m/s^2], in [1e-6, 1000]
+    cable_speed_limit_mps: 2.5      # each winch [m/s], in [1e-6, 100] (the manipulator's rate_limits)
+    cable_accel_limit_mps2: 20.0    # each winch [m/s^2], in [1e-6, 1000]
+    stroke_speed_limit_mps: 2.5     # prismatic joint [m/s], in [1e-6, 100]
+    stroke_accel_limit_mps2: 20.0   # prismatic joint [m/s^2], in [1e-6, 1000]
     length_noise_m: 0.0             # run time; std. dev. of Gaussian noise on measured positions [m], in [0, 1]
     noise_seed: 0                   # seed of that noise
     slack_cable: 0                  # run time; fault: this cable (1..8) reads slack_offset_m too long; 0: none

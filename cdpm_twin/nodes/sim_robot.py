@@ -65,12 +65,13 @@ PARAMETERS = {
                      's23] (m, rad): the actuators start at rest at its inverse kinematics; '
                      "empty: the manipulator's centre pose", None),
     'rate_hz': (100.0, 'Simulation step and measured_joint_states rate [Hz]', (1.0, 1000.0)),
-    'cable_speed_limit_mps': (0.5, 'Speed limit of each winch (cable length rate) [m/s]',
+    # defaults: the shipped manipulators' rate_limits (what the monitor lets through)
+    'cable_speed_limit_mps': (2.5, 'Speed limit of each winch (cable length rate) [m/s]',
                               (1e-6, 100.0)),
-    'cable_accel_limit_mps2': (2.0, 'Acceleration limit of each winch [m/s^2]',
+    'cable_accel_limit_mps2': (20.0, 'Acceleration limit of each winch [m/s^2]',
                                (1e-6, 1000.0)),
-    'stroke_speed_limit_mps': (0.2, 'Speed limit of the prismatic joint [m/s]', (1e-6, 100.0)),
-    'stroke_accel_limit_mps2': (1.0, 'Acceleration limit of the prismatic joint [m/s^2]',
+    'stroke_speed_limit_mps': (2.5, 'Speed limit of the prismatic joint [m/s]', (1e-6, 100.0)),
+    'stroke_accel_limit_mps2': (20.0, 'Acceleration limit of the prismatic joint [m/s^2]',
                                 (1e-6, 1000.0)),
     'length_noise_m': (0.0, 'Standard deviation of Gaussian noise on every measured position '
                        '[m]; 0: none', (0.0, 1.0)),

@@ -2,12 +2,17 @@
 
   python -m cdpm_twin.tools.main_job [--out out/main_job] [--trajectories a b c d]
 
-For each thesis trajectory (section 4.2 a-d) it starts a fresh kinematics node and safety
-monitor (separate processes, as a machine homed before each run), replays the trajectory's
-pose commands from the committed command bag bags/thesis_<t>/ with their recorded timing,
-and listens to the verdicts and approved setpoints like a winch driver would. One recorder
-records every twin topic of the whole job into <out>/bag. Then it prints, per trajectory:
-commands, approved, vetoed, rejected, the first veto with its step and reason; and writes
+The loop is closed: a simulated robot (`sim_robot`, one for the whole job) follows the
+approved setpoints within the actuators' rate limits and publishes its measured joint states,
+from which the monitor knows where the robot is (forward kinematics). For each thesis
+trajectory (section 4.2 a-d) it starts a fresh kinematics node and safety monitor (separate
+processes, with no state file and no commissioning pose: the measured state tells them where
+the robot is), moves the robot to the trajectory's first pose through the gate (homing),
+replays the trajectory's pose commands from the committed command bag bags/thesis_<t>/ with
+their recorded timing, and listens to the verdicts, approved setpoints, measured state and
+tracking error like a winch driver would. One recorder records every twin topic of the whole
+job into <out>/bag. Then it prints, per trajectory: commands, approved, vetoed, rejected, the
+first veto with its step and reason, the measured states and the tracking error; and writes
 <out>/report.json, <out>/report.md, the live plots <out>/live_<t>.png and the offline
 simulation of each trajectory under <out>/simulate/<t>/ (CSV, summary, plots) for comparison.
 Every rclpy process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (set here by default).
@@ -61,6 +66,13 @@ class LiveRun:
     vetoed: dict = dataclasses.field(default_factory=dict)      # step -> message
     rejected: dict = dataclasses.field(default_factory=dict)    # step -> message
     min_clearance: dict = dataclasses.field(default_factory=dict)  # step -> m
+    homed: bool = False                    # the robot reached the first pose before the replay
+    measured: int = 0                      # measured states the monitor processed (verdicts)
+    measured_inconsistent: int = 0         # ... whose forward kinematics failed
+    measured_unsafe: int = 0               # ... whose pose is unsafe
+    tracking_error_max_m: float = float('nan')   # max |approved - measured| over actuators
+    tracking_error_rms_m: float = float('nan')
+    final_tracking_error_m: float = float('nan')  # after the replay, once the robot settled
     # by command stamp (ns): approved (position, velocity, effort), verdict (level, message),
     # clearances (84 values, m)
     outputs: dict = dataclasses.field(default_factory=dict, repr=False)
@@ -72,7 +84,12 @@ class LiveRun:
                 'rejected': len(self.rejected),
                 'first_veto_step': first,
                 'first_veto_reason': self.vetoed.get(first) if first else None,
-                'vetoed_steps': _ranges(sorted(self.vetoed))}
+                'vetoed_steps': _ranges(sorted(self.vetoed)), 'homed': self.homed,
+                'measured': self.measured, 'measured_inconsistent': self.measured_inconsistent,
+                'measured_unsafe': self.measured_unsafe,
+                'tracking_error_max_m': self.tracking_error_max_m,
+                'tracking_error_rms_m': self.tracking_error_rms_m,
+                'final_tracking_error_m': self.final_tracking_error_m}
 
 
 def _ranges(steps: list[int]) -> list[list[int]]:
@@ -105,6 +122,39 @@ class Listener:
                                                  reliability=ReliabilityPolicy.RELIABLE))
         self.node.create_subscription(JointState, 'approved_setpoints', self._on_approved, qos)
         self.node.create_subscription(JointState, 'clearances', self._on_clearances, qos)
+        from rclpy.qos import qos_profile_system_default
+
+        from ..nodes.gate_state import GATE_STATE_QOS, GATE_STATE_TOPIC
+        self.gate_state: str | None = None
+        self.measured_positions: list | None = None      # the sim robot's last measurement
+        self.tracking: list = []                         # max |error| per tracking_error msg
+        self.measured_verdicts: list = []                # (level, fk_status) per message
+        self.node.create_subscription(DiagnosticStatus, GATE_STATE_TOPIC, self._on_gate,
+                                      GATE_STATE_QOS)
+        self.node.create_subscription(JointState, 'measured_joint_states', self._on_measured,
+                                      qos_profile_system_default)
+        self.node.create_subscription(JointState, 'tracking_error', self._on_tracking, qos)
+        self.node.create_subscription(DiagnosticStatus, 'measured_verdict',
+                                      self._on_measured_verdict, qos)
+
+    def _on_gate(self, msg):
+        with self.lock:
+            self.gate_state = {kv.key: kv.value for kv in msg.values}.get('state')
+
+    def _on_measured(self, msg):
+        with self.lock:
+            self.measured_positions = (list(msg.name), list(msg.position))
+
+    def _on_tracking(self, msg):
+        with self.lock:
+            self.tracking.append(float(np.max(np.abs(msg.position))) if msg.position else 0.0)
+
+    def _on_measured_verdict(self, msg):
+        values = {kv.key: kv.value for kv in msg.values}
+        level = int.from_bytes(msg.level, 'little') if isinstance(msg.level, bytes) \
+            else int(msg.level)
+        with self.lock:
+            self.measured_verdicts.append((level, values.get('fk_status', '')))
 
     def _stamp_of(self, status) -> int | None:
         for kv in status.values:
@@ -153,6 +203,18 @@ class Listener:
     def reset(self):
         with self.lock:
             self.verdicts, self.approved, self.clearances = {}, {}, {}
+            self.tracking, self.measured_verdicts = [], []
+
+    def measured_error(self, positions) -> float:
+        """max |measured - positions| (m) over the actuators, inf before a measurement."""
+        from ..nodes.messages import actuator_names
+        with self.lock:
+            measured = self.measured_positions
+        if measured is None:
+            return float('inf')
+        names, values = measured
+        order = [names.index(n) for n in actuator_names(len(positions) - 1)]
+        return float(np.max(np.abs(np.asarray(values)[order] - np.asarray(positions))))
 
 
 def wait_for_matched_outputs(listener: Listener, topics: tuple[str, ...],
@@ -204,9 +266,47 @@ def wait_for_graph(node, subscriptions: dict[str, int], timeout_s: float = 30.0)
                        + ', '.join(f'{t}: {node.count_subscribers(t)}' for t in subscriptions))
 
 
+HOMING_TOLERANCE_M = 1e-3     # the robot is at the first pose when every actuator is this close
+HOMING_TIMEOUT_S = 30.0
+
+
+def wait_until(predicate, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def home(publisher, listener: Listener, pose, manipulator) -> bool:
+    """Command `pose` through the gate (one pose_command) and wait until the simulated robot
+    measures its inverse kinematics to HOMING_TOLERANCE_M; False (and a line) otherwise."""
+    from ..model.kinematics import inverse_kinematics
+    from ..nodes.messages import pose_joint_state
+    now = time.time_ns()
+    stamp = (now // 1_000_000_000, now % 1_000_000_000)
+    publisher.publish(pose_joint_state(pose, stamp))
+    key = stamp[0] * 1_000_000_000 + stamp[1]
+    if not wait_until(lambda: key in listener.verdicts, 10.0) or \
+            key not in listener.approved:
+        print(f'main job: homing to {list(pose)} not approved '
+              f'({listener.verdicts.get(key)}); replaying from where the robot is')
+        return False
+    target = np.append(np.asarray(inverse_kinematics(manipulator, np.asarray(pose)).cable_lengths_m),
+                       pose[6])
+    if not wait_until(lambda: listener.measured_error(target) <= HOMING_TOLERANCE_M,
+                      HOMING_TIMEOUT_S):
+        print(f'main job: the robot did not reach the first pose within {HOMING_TIMEOUT_S} s '
+              f'(error {listener.measured_error(target):.3g} m); going on')
+        return False
+    return True
+
+
 def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_dir: str,
                    rate_factor: float) -> LiveRun:
-    """Replay one trajectory's command bag through a fresh kinematics node + safety monitor."""
+    """Home the robot to the trajectory's first pose, then replay the trajectory's command
+    bag through a fresh kinematics node + safety monitor."""
     import rclpy
     from ..bag_io.replay import replay_bag
     from ..nodes.bringup import start_node, stop_nodes
@@ -216,7 +316,11 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
     with listener.lock:
         listener.monitor_outputs = None        # the previous trajectory's nodes'
         listener.pose_to_check_subscribers = None
+    state_file = os.path.join(out_dir, 'state', f'safety_monitor_{name}.json')
+    os.makedirs(os.path.dirname(state_file), exist_ok=True)
+    # no commissioning pose: the monitor learns where the robot is from its measured state
     monitor = start_node('safety_monitor', os.path.join(params, 'safety_monitor.yaml'),
+                         {'state_file': state_file},
                          log_path=os.path.join(logs, f'safety_monitor_{name}.log'))
     kinematics = start_node('kinematics_node', os.path.join(params, 'kinematics_node.yaml'),
                             log_path=os.path.join(logs, f'kinematics_node_{name}.log'))
@@ -231,9 +335,24 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
             time.sleep(0.05)
         wait_for_matched_outputs(listener, ('approved_setpoints', 'verdict', 'clearances'))
         wait_for_matched_pose_to_check(listener)
-        time.sleep(0.5)   # let the latched start-up verdict (if any) arrive before counting
-        listener.reset()
+        if not wait_until(lambda: listener.gate_state not in (None, 'start_pose_unknown',
+                                                                'not_ready'), 10.0):
+            print(f'main job: the monitor did not learn where the robot is within 10 s '
+                  f'(gate_state {listener.gate_state}); going on')
         steps = command_steps(bag_path)
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        from ..model.manipulator import thesis_manipulator
+        homing = publisher_node.create_publisher(
+            JointState, 'pose_command', QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                                                   reliability=ReliabilityPolicy.RELIABLE))
+        wait_until(lambda: homing.get_subscription_count() >= 1, 10.0)
+        first_pose = min(steps.values())[1]
+        homed = home(homing, listener, first_pose, thesis_manipulator())
+        # a pause longer than the monitor's command_timeout_s: the replay is a new stream
+        time.sleep(0.6)
+        listener.reset()
         # kinematics node and recorder (the monitor hears of malformed commands from the
         # kinematics node's rejected_commands)
         replay_bag(publisher_node, bag_path, ['pose_command'], rate_factor=rate_factor,
@@ -246,8 +365,17 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
                 break
             time.sleep(0.05)
         time.sleep(0.3)
-        run = LiveRun(name, commands=len(steps))
+        run = LiveRun(name, commands=len(steps), homed=homed)
         with listener.lock:
+            run.measured = len(listener.measured_verdicts)
+            run.measured_inconsistent = sum(1 for _l, fk in listener.measured_verdicts
+                                            if fk != 'converged')
+            run.measured_unsafe = sum(1 for level, fk in listener.measured_verdicts
+                                      if fk == 'converged' and level != 0)
+            if listener.tracking:
+                errors = np.asarray(listener.tracking)
+                run.tracking_error_max_m = float(errors.max())
+                run.tracking_error_rms_m = float(np.sqrt(np.mean(errors ** 2)))
             for stamp, (step, _pose) in steps.items():
                 if stamp in listener.approved:
                     run.approved_steps.append(step)
@@ -260,6 +388,11 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
             run.outputs = {'approved': dict(listener.approved), 'verdicts': dict(listener.verdicts),
                            'clearances': dict(listener.clearances)}
         run.approved_steps.sort()
+        last = max((s for s in steps if s in run.outputs['approved']), default=None)
+        if last is not None:
+            target = run.outputs['approved'][last][0]
+            wait_until(lambda: listener.measured_error(target) <= HOMING_TOLERANCE_M, 10.0)
+            run.final_tracking_error_m = listener.measured_error(target)
         return run
     finally:
         publisher_node.destroy_node()
@@ -335,6 +468,8 @@ def main(argv=None) -> int:
     recorder = start_node('recorder', package_share_path('params', 'recorder.yaml'),
                           {'output_dir': bag_dir},
                           log_path=os.path.join(args.out, 'recorder.log'))
+    robot = start_node('sim_robot', package_share_path('params', 'sim_robot.yaml'),
+                       log_path=os.path.join(args.out, 'sim_robot.log'))
     context = rclpy.Context()
     rclpy.init(context=context)
     listener = Listener(context)
@@ -352,7 +487,7 @@ def main(argv=None) -> int:
         executor.shutdown()
         listener.node.destroy_node()
         rclpy.shutdown(context=context)
-        stop_nodes([recorder])
+        stop_nodes([robot, recorder])
 
     manipulator = thesis_manipulator()
     thresholds = load_thresholds(package_share_path('params', 'safety_monitor.yaml'))
@@ -382,18 +517,28 @@ def _line(s: dict) -> str:
     first = (f"first veto at step {s['first_veto_step']}: {s['first_veto_reason']}"
              if s['first_veto_step'] else 'no veto')
     return (f"thesis {s['trajectory']}: {s['commands']} commands, {s['approved']} approved, "
-            f"{s['vetoed']} vetoed, {s['rejected']} rejected; {first}")
+            f"{s['vetoed']} vetoed, {s['rejected']} rejected; {first}\n"
+            f"  measured: {s['measured']} states ({s['measured_inconsistent']} inconsistent, "
+            f"{s['measured_unsafe']} unsafe); tracking error max "
+            f"{s['tracking_error_max_m']:.4f} m, rms {s['tracking_error_rms_m']:.4f} m, "
+            f"after settling {s['final_tracking_error_m']:.1e} m"
+            + ('' if s['homed'] else '; not homed'))
 
 
 def report_markdown(report: dict) -> str:
     lines = ['# Main job: thesis trajectories through the live twin', '',
              '| trajectory | commands | approved | vetoed | rejected | first veto | reason | '
-             'vetoed steps | offline unsafe steps |', '|---|---|---|---|---|---|---|---|---|']
+             'vetoed steps | offline unsafe steps | measured (inconsistent, unsafe) | '
+             'tracking error max / rms / settled, m |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for t in report['trajectories']:
         lines.append(f"| {t['trajectory']} | {t['commands']} | {t['approved']} | {t['vetoed']} | "
                      f"{t['rejected']} | {t['first_veto_step'] or '-'} | "
                      f"{(t['first_veto_reason'] or '-').replace('|', '/')} | "
-                     f"{t['vetoed_steps']} | {t['offline_unsafe_steps']} |")
+                     f"{t['vetoed_steps']} | {t['offline_unsafe_steps']} | "
+                     f"{t['measured']} ({t['measured_inconsistent']}, {t['measured_unsafe']}) | "
+                     f"{t['tracking_error_max_m']:.4f} / {t['tracking_error_rms_m']:.4f} / "
+                     f"{t['final_tracking_error_m']:.1e} |")
     lines += ['', f"Bag: `{report['bag']}`; messages per topic (rosbags / mcap):", '']
     for topic, n in sorted(report['bag_messages']['rosbags'].items()):
         lines.append(f"- `{topic}`: {n} / {report['bag_messages']['mcap'].get(topic)}")
