@@ -13,7 +13,10 @@ least-squares solution of the m cable-length residuals r(X) = l(X) - l_meas (m):
 It is warm-started from a given pose (the last one); when none is given, or the warm start
 does not end at a consistent solution, from `fallback_starts` (the frame's centre at three
 heights), keeping the best. Everything is batched over leading poses (`solve_batch`), and
-`forward_kinematics` is the batch of one.
+`forward_kinematics` solves each start with the compiled single-start kernel
+`fk_kernel.solve_one` instead (the same algorithm, held to `solve_batch` at 1e-12 by the
+tests; ~60 us per warm-started call against ~4 ms for the batch of one); `warm_up` compiles or
+loads it.
 
 Nothing is guessed: every result carries a status,
   'converged'            - the Gauss-Newton step fell below STEP_TOLERANCE and the largest
@@ -31,11 +34,15 @@ Nothing is guessed: every result carries a status,
 from __future__ import annotations
 
 import dataclasses
+import math
+import weakref
 
 import numpy as np
 
+from . import fk_kernel
 from .kinematics import inverse_kinematics, jacobian_pose
 from .manipulator import Manipulator
+from .numba_cache import compile_notice
 from .pose import POSE_SIZE
 
 # The solve is converged when the Gauss-Newton step (the solver's estimate of its remaining
@@ -287,21 +294,25 @@ def _invalid(manipulator: Manipulator, reason: str) -> ForwardKinematicsResult:
 
 
 def _check_input(manipulator: Manipulator, lengths_m, stroke_m, start):
-    """(lengths (m,), stroke, start (7,) or None) or a reason string."""
+    """(lengths (m,), stroke, start (7,) or None) or a reason string. The arrays are fresh
+    contiguous float64 copies (what the kernel takes)."""
     m = manipulator.cable_count
     try:
-        lengths = np.asarray(lengths_m, dtype=float).reshape(-1)
+        lengths = np.array(lengths_m, dtype=float).reshape(-1)
         stroke = float(stroke_m)
     except (TypeError, ValueError) as error:
         return f'not numeric ({error})'
     if lengths.size != m:
         return f'expected {m} cable lengths, got {lengths.size}'
-    if not np.all(np.isfinite(lengths)):
-        return f'cable length {int(np.flatnonzero(~np.isfinite(lengths))[0]) + 1} is not finite'
-    if np.any(lengths <= 0):
+    # one pass in Python for the usual all-good case (numpy's per-call cost dominates on 8
+    # values); the reasons below find the first bad one
+    if not all(0.0 < value < math.inf for value in lengths.tolist()):
+        if not np.all(np.isfinite(lengths)):
+            return (f'cable length {int(np.flatnonzero(~np.isfinite(lengths))[0]) + 1} is '
+                    f'not finite')
         k = int(np.flatnonzero(lengths <= 0)[0])
         return f'cable length {k + 1} is {float(lengths[k])!r} m (must be > 0)'
-    if not np.isfinite(stroke):
+    if not math.isfinite(stroke):
         return f'stroke {stroke!r} is not finite'
     low = manipulator.stroke_min_m - STROKE_RANGE_TOLERANCE_M
     high = manipulator.stroke_max_m + STROKE_RANGE_TOLERANCE_M
@@ -310,10 +321,10 @@ def _check_input(manipulator: Manipulator, lengths_m, stroke_m, start):
                 f'{manipulator.stroke_max_m:g}] m by more than {STROKE_RANGE_TOLERANCE_M:g} m')
     if start is not None:
         try:
-            start = np.asarray(start, dtype=float).reshape(-1)
+            start = np.array(start, dtype=float).reshape(-1)
         except (TypeError, ValueError) as error:
             return f'start pose not numeric ({error})'
-        if start.size != POSE_SIZE or not np.all(np.isfinite(start)):
+        if start.size != POSE_SIZE or not all(math.isfinite(v) for v in start.tolist()):
             return f'start pose must be {POSE_SIZE} finite values'
     return lengths, stroke, start
 
@@ -327,6 +338,10 @@ def forward_kinematics(manipulator: Manipulator, lengths_m, stroke_m, start=None
     or the solve from it does not end 'converged', the solver also starts from
     `fallback_starts` and keeps the solution with the smallest residual.
     residual_tolerance_m: largest |l_meas - l(X)| [m] of a consistent solution.
+
+    Each start is solved by the compiled single-start kernel (`fk_kernel.solve_one`, the
+    algorithm of `solve_batch` to ~1e-14; ~20-50 us per warm start against ~4 ms through the
+    batched numpy path); fewer than 6 cables take `solve_batch`.
     """
     checked = _check_input(manipulator, lengths_m, stroke_m, start)
     if isinstance(checked, str):
@@ -334,22 +349,98 @@ def forward_kinematics(manipulator: Manipulator, lengths_m, stroke_m, start=None
     lengths, stroke, start = checked
     tried = 0
     best = None
-    for starts in ([start] if start is not None else []), fallback_starts(manipulator, stroke):
-        if len(starts) == 0:
-            continue
-        starts = np.asarray(starts, dtype=float).reshape(-1, POSE_SIZE)
-        solve = solve_batch(manipulator, np.broadcast_to(lengths, (len(starts), lengths.size)),
-                            np.full(len(starts), stroke), starts, max_iterations)
+    for warm in (True, False):
+        if warm:
+            if start is None:
+                continue
+            starts = start[None]
+        else:
+            starts = fallback_starts(manipulator, stroke)
+        solves = [_solve_start(manipulator, lengths, stroke, row, max_iterations)
+                  for row in starts]
         tried += len(starts)
-        # prefer converged solves, then the smallest residual
-        score = np.where(solve.converged, 0.0, 1.0) * 1e300 + solve.residual_rms_m
-        k = int(np.argmin(score))
-        candidate = _result(solve, k, tried, residual_tolerance_m)
+        # prefer converged solves, then the smallest residual; of unconverged ones the first
+        # (the batched path's score, 1e300 + rms, cannot tell their residuals apart)
+        chosen = min(solves, key=lambda solve: (0, solve[6]) if solve[4] else (1, 0.0))
+        candidate = _result_of(*chosen, tried, residual_tolerance_m)
         if best is None or _better(candidate, best):
             best = candidate
         if best.status == STATUS_CONVERGED:
             break
-    return dataclasses.replace(best, starts_tried=tried)
+    if best.starts_tried != tried:
+        best = dataclasses.replace(best, starts_tried=tried)
+    return best
+
+
+# per manipulator: its frame points and the stroke's shift of the anchors, as the kernel
+# takes them (contiguous, writable float64: one compiled signature for every caller)
+_KERNEL_ARRAYS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _kernel_arrays(manipulator: Manipulator):
+    arrays = _KERNEL_ARRAYS.get(manipulator)
+    if arrays is None:
+        frame = np.array(manipulator.frame_points_m, dtype=np.float64, order='C')
+        local = np.array(manipulator.anchors_local_m, dtype=np.float64, order='C')
+        shift = np.array(manipulator.prismatic_axis * manipulator.upper_mask[:, None],
+                         dtype=np.float64, order='C')
+        arrays = _KERNEL_ARRAYS[manipulator] = (frame, local, shift)
+    return arrays
+
+
+def _solve_start(manipulator: Manipulator, lengths: np.ndarray, stroke: float,
+                 start: np.ndarray, max_iterations: int):
+    """One start (7,) solved: (pose (7,), residuals (m,) l_meas - l [m], sigma_min,
+    iterations, converged, stagnated, residual rms [m], residual max [m], index of the cable
+    with the largest |residual|). lengths and start are contiguous float64 arrays
+    (`_check_input` makes them so)."""
+    if manipulator.cable_count < 6:          # the kernel indexes six singular values
+        solve = solve_batch(manipulator, lengths[None], np.array([stroke]), start[None],
+                            max_iterations)
+        return (solve.poses[0], solve.residuals_m[0], float(solve.sigma_min[0]),
+                int(solve.iterations[0]), bool(solve.converged[0]),
+                bool(solve.stagnated[0]), float(solve.residual_rms_m[0]),
+                float(solve.residual_max_m[0]),
+                int(np.argmax(np.abs(solve.residuals_m[0]))))
+    frame, local, shift = _kernel_arrays(manipulator)
+    pose = np.empty(POSE_SIZE)
+    residuals = np.empty(lengths.size)
+    if _KERNEL_READY:
+        figures = fk_kernel.solve_one(frame, local, shift, stroke, lengths, start,
+                                      int(max_iterations), _TOLERANCES, pose, residuals)
+    else:
+        figures = _first_call(frame, local, shift, stroke, lengths, start,
+                              int(max_iterations), _TOLERANCES, pose, residuals)
+    its, converged, stagnated, sigma, rms, worst, cable = figures
+    return pose, residuals, sigma, its, converged, stagnated, rms, worst, cable
+
+
+_TOLERANCES = np.array([STEP_TOLERANCE, GRADIENT_TOLERANCE, STEP_RCOND, INITIAL_DAMPING,
+                        MIN_DAMPING, MAX_DAMPING])
+_KERNEL_READY = False
+
+
+def _first_call(*args):
+    """The kernel's first call in this process: compiles it when its cache is cold (a few
+    seconds, said on stderr) or loads it."""
+    global _KERNEL_READY
+    with compile_notice(fk_kernel.solve_one, fk_kernel.__file__,
+                        'the forward-kinematics kernel', 'a few seconds'):
+        figures = fk_kernel.solve_one(*args)
+    _KERNEL_READY = True
+    return figures
+
+
+def warm_up() -> float:
+    """Compile (or load from the cache) the forward-kinematics kernel; seconds it took."""
+    import time
+    from .manipulator import thesis_manipulator
+    began = time.perf_counter()
+    manipulator = thesis_manipulator()
+    pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 3.0])
+    lengths = inverse_kinematics(manipulator, pose).cable_lengths_m
+    forward_kinematics(manipulator, lengths, pose[6], pose)
+    return time.perf_counter() - began
 
 
 def _better(a: ForwardKinematicsResult, b: ForwardKinematicsResult) -> bool:
@@ -358,14 +449,14 @@ def _better(a: ForwardKinematicsResult, b: ForwardKinematicsResult) -> bool:
     return a.residual_rms_m < b.residual_rms_m          # the least-squares objective
 
 
-def _result(solve: BatchSolve, k: int, tried: int, tolerance: float) -> ForwardKinematicsResult:
-    rms, worst = float(solve.residual_rms_m[k]), float(solve.residual_max_m[k])
-    sigma, its = float(solve.sigma_min[k]), int(solve.iterations[k])
-    residuals = solve.residuals_m[k].copy()
-    figures = (f'residual max {worst:.3g} m (cable {int(np.argmax(np.abs(residuals))) + 1}), '
+def _result_of(pose, residuals, sigma, its, converged, stagnated, rms, worst, cable, tried,
+               tolerance) -> ForwardKinematicsResult:
+    """The result and its status for one solve (pose (7,), residuals (m,) l_meas - l, m;
+    cable: index of the largest |residual|)."""
+    figures = (f'residual max {worst:.3g} m (cable {cable + 1}), '
                f'rms {rms:.3g} m, sigma_min {sigma:.3g}, {its} iterations')
-    if not solve.converged[k]:
-        why = ('no step reduced the residual (stagnation)' if solve.stagnated[k]
+    if not converged:
+        why = ('no step reduced the residual (stagnation)' if stagnated
                else f'iteration cap {its} reached')
         status, reason = STATUS_DID_NOT_CONVERGE, f'{STATUS_DID_NOT_CONVERGE}: {why}; {figures}'
     elif worst > tolerance:
@@ -379,6 +470,6 @@ def _result(solve: BatchSolve, k: int, tried: int, tolerance: float) -> ForwardK
     else:
         status, reason = STATUS_CONVERGED, f'{STATUS_CONVERGED}: {figures}'
     return ForwardKinematicsResult(
-        pose=solve.poses[k].copy(), residual_rms_m=rms, residual_max_m=worst,
-        residuals_m=residuals, sigma_min=sigma, iterations=its, starts_tried=tried,
-        converged=bool(solve.converged[k]), status=status, reason=reason)
+        pose=pose, residual_rms_m=rms, residual_max_m=worst, residuals_m=residuals,
+        sigma_min=sigma, iterations=its, starts_tried=tried, converged=converged,
+        status=status, reason=reason)
