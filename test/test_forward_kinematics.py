@@ -278,3 +278,142 @@ def test_canonical_angles_keep_the_rotation():
     assert np.all((canon[:, [0, 2]] >= -np.pi) & (canon[:, [0, 2]] < np.pi))
     inside = np.array([[0.2, -0.3, 0.1], [-3.0, 1.5, 3.1]])
     assert np.allclose(fk.canonical_angles(inside), inside, atol=1e-15)
+
+
+# The compiled single-start kernel (fk_kernel.solve_one, what forward_kinematics runs) against
+# the numpy reference solve_batch, start by start.
+KERNEL_TOLERANCE = 1e-12         # m and rad: the two differ by round-off only
+# ... at a least-squares minimum with a residual the iteration stops on the gradient test (the
+# cosine of r and range(J) <= 1e-7), reached linearly, not quadratically: where it stops is
+# round-off: the pose agrees to ~1e-11 (measured up to 6e-11 with a cable 0.2 m slack)
+MINIMUM_TOLERANCE = 1e-9
+
+
+def kernel_cases(manip, rng, count):
+    """(lengths, stroke, start, consistent) cases: warm starts, far and cold starts, a start
+    with the angles 2 pi off (the kernel's canonical angles), lengths with a slack cable."""
+    poses = workspace_poses(manip, rng, count)
+    starts = perturbed(rng, poses)
+    lengths = lengths_of(manip, poses)
+    cases = [(lengths[k], poses[k, 6], starts[k], True) for k in range(count)]
+    for k in range(0, count, 10):
+        cold = fk.fallback_starts(manip, poses[k, 6])[k % 3]
+        cases.append((lengths[k], poses[k, 6], cold, True))
+        cases.append((lengths[k], poses[k, 6], starts[k] + [0, 0, 0, 2 * np.pi, 0, -2 * np.pi, 0],
+                      True))
+        slack = lengths[k] + 0.2 * np.eye(manip.cable_count)[k % manip.cable_count]
+        cases.append((slack, poses[k, 6], starts[k], False))
+    return cases
+
+
+def assert_same_solve(ours, ref, consistent):
+    pose, residuals, sigma, its, converged, stagnated, rms, worst, cable = ours
+    r_pose, r_residuals, r_sigma, r_its, r_converged, r_stagnated, r_rms, r_worst, _ = ref
+    assert (converged, stagnated) == (r_converged, r_stagnated)
+    # at a minimum with a residual the iteration ends by the gradient test, whose figure is
+    # round-off itself: the iteration count may differ by one there, the minimum not
+    if consistent:
+        assert its == r_its
+    else:
+        assert abs(its - r_its) <= 1
+    tolerance = KERNEL_TOLERANCE if consistent else MINIMUM_TOLERANCE
+    assert np.max(np.abs(pose - r_pose)) <= tolerance
+    assert np.max(np.abs(residuals - r_residuals)) <= tolerance
+    assert abs(sigma - r_sigma) <= tolerance * max(1.0, r_sigma)
+    assert abs(rms - r_rms) <= tolerance and abs(worst - r_worst) <= tolerance
+    assert worst == np.max(np.abs(residuals)) and abs(residuals[cable]) == worst
+
+
+def test_kernel_matches_the_numpy_reference(manip):
+    rng = np.random.default_rng(12)
+    cases = kernel_cases(manip, rng, 300)
+    worst = {True: 0.0, False: 0.0}
+    for lengths, stroke, start, consistent in cases:
+        lengths, start = np.array(lengths), np.array(start)
+        ours = fk._solve_start(manip, lengths, stroke, start, fk.MAX_ITERATIONS)
+        ref = fk._solve_start_numpy(manip, lengths, stroke, start, fk.MAX_ITERATIONS)
+        assert_same_solve(ours, ref, consistent)
+        worst[consistent] = max(worst[consistent], float(np.max(np.abs(ours[0] - ref[0]))))
+        # the pose is the canonical one, the stroke the measured one
+        assert np.array_equal(ours[0][3:6], fk.canonical_angles(ours[0][3:6]))
+        assert ours[0][6] == stroke
+        # capped: the same last iterate
+        for cap in (0, 1, 2):
+            assert_same_solve(fk._solve_start(manip, lengths, stroke, start, cap),
+                              fk._solve_start_numpy(manip, lengths, stroke, start, cap), True)
+    print(f'{manip.name}: kernel vs numpy over {len(cases)} solves: largest pose difference '
+          f'{worst[True]:.2e} (consistent lengths), {worst[False]:.2e} (a cable slack)')
+
+
+def test_results_match_those_of_the_numpy_path(manip, monkeypatch):
+    """forward_kinematics with the kernel and with solve_batch behind it: the same statuses,
+    starts, iterations and figures, over every kind of case of the tests above."""
+    pose = a_pose(manip)
+    lengths = lengths_of(manip, pose)
+    far = fk.fallback_starts(manip, pose[6])[0]
+    far[3:6] = [-0.3, 0.3, -0.3]
+    bump = np.eye(manip.cable_count)[0]
+    calls = [((lengths, pose[6], pose + [0.03, -0.02, 0.01, 0.02, -0.02, 0.02, 0]), {}),
+             ((lengths, pose[6]), {}),
+             ((3.0 * lengths, pose[6], pose), {}), ((3.0 * lengths, pose[6]), {}),
+             ((lengths + 2.0 * np.eye(manip.cable_count)[2], pose[6], pose), {}),
+             ((lengths + 1e-5 * bump, pose[6], pose), {}),
+             ((lengths + 1e-5 * bump, pose[6], pose), {'residual_tolerance_m': 1e-7}),
+             ((lengths, pose[6], far), {'max_iterations': 1}),
+             ((lengths, pose[6], far), {}),
+             ((lengths, pose[6] + 0.5, pose), {}),
+             ((lengths[:7], pose[6], pose), {})]
+    ours = [fk.forward_kinematics(manip, *args, **kwargs) for args, kwargs in calls]
+    monkeypatch.setattr(fk, '_solve_start', fk._solve_start_numpy)
+    refs = [fk.forward_kinematics(manip, *args, **kwargs) for args, kwargs in calls]
+    for a, b in zip(ours, refs):
+        assert (a.status, a.converged, a.starts_tried) == (b.status, b.converged, b.starts_tried)
+        # the status and why; the figures after it differ in round-off (1e-15 m residuals)
+        assert a.reason.split(';')[0].split(': r')[0] == b.reason.split(';')[0].split(': r')[0]
+        if a.status == fk.STATUS_INVALID:
+            continue
+        if a.status == fk.STATUS_INCONSISTENT:
+            # a flat minimum (all lengths x3: residuals ~2 m, ~85 iterations) is where the
+            # round-off decides which iterate passes the gradient test: the same sum of
+            # squares, the pose to the bound of the comparison with scipy above
+            assert a.residual_rms_m == pytest.approx(b.residual_rms_m, rel=1e-9)
+            assert np.max(np.abs(a.pose - b.pose)) <= 1e-5
+            continue
+        assert a.iterations == b.iterations
+        tolerance = KERNEL_TOLERANCE
+        assert np.max(np.abs(a.pose - b.pose)) <= tolerance
+        assert np.max(np.abs(a.residuals_m - b.residuals_m)) <= tolerance
+        assert abs(a.sigma_min - b.sigma_min) <= tolerance * max(1.0, b.sigma_min)
+
+
+def test_kernel_reports_the_singular_jacobian_as_numpy_does():
+    base = load_manipulator(package_share_path('params', 'rigid_8cable_robot.yaml'))
+    import dataclasses
+    pose = np.array([3.0, 2.0, 1.0, 0.0, 0.0, 0.0, 0.3])
+    frame = inverse_kinematics(base, pose).anchors_m + np.array([0.0, 0.0, 1.5])
+    frame.setflags(write=False)
+    vertical = dataclasses.replace(base, frame_points_m=frame)
+    lengths = lengths_of(vertical, pose)
+    start = pose + [0, 0, 0.01, 0, 0, 0, 0]
+    ours = fk._solve_start(vertical, lengths, pose[6], start, fk.MAX_ITERATIONS)
+    ref = fk._solve_start_numpy(vertical, lengths, pose[6], start, fk.MAX_ITERATIONS)
+    assert ours[2] < fk.SINGULAR_SIGMA_MIN and ref[2] < fk.SINGULAR_SIGMA_MIN
+    assert ours[3:6] == ref[3:6]
+    assert np.max(np.abs(ours[0] - ref[0])) <= KERNEL_TOLERANCE
+
+
+def test_any_array_layout_runs_the_one_compiled_kernel(manip):
+    """Read-only, strided, list and int inputs are copied to what the kernel takes, so no
+    second signature compiles in the monitor's command thread."""
+    from cdpm_twin.model import fk_kernel
+    pose = a_pose(manip)
+    lengths = lengths_of(manip, pose)
+    fk.forward_kinematics(manip, lengths, pose[6], pose)
+    signatures = len(fk_kernel.solve_one.signatures)
+    frozen = lengths.copy()
+    frozen.setflags(write=False)
+    strided = np.repeat(lengths, 2)[::2]
+    for given in (frozen, strided, lengths.tolist()):
+        result = fk.forward_kinematics(manip, given, pose[6], tuple(pose))
+        assert result.ok and np.max(np.abs(result.pose - pose)) <= ROUND_TRIP_TOLERANCE
+    assert len(fk_kernel.solve_one.signatures) == signatures == 1

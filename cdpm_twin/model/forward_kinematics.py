@@ -395,13 +395,7 @@ def _solve_start(manipulator: Manipulator, lengths: np.ndarray, stroke: float,
     with the largest |residual|). lengths and start are contiguous float64 arrays
     (`_check_input` makes them so)."""
     if manipulator.cable_count < 6:          # the kernel indexes six singular values
-        solve = solve_batch(manipulator, lengths[None], np.array([stroke]), start[None],
-                            max_iterations)
-        return (solve.poses[0], solve.residuals_m[0], float(solve.sigma_min[0]),
-                int(solve.iterations[0]), bool(solve.converged[0]),
-                bool(solve.stagnated[0]), float(solve.residual_rms_m[0]),
-                float(solve.residual_max_m[0]),
-                int(np.argmax(np.abs(solve.residuals_m[0]))))
+        return _solve_start_numpy(manipulator, lengths, stroke, start, max_iterations)
     frame, local, shift = _kernel_arrays(manipulator)
     pose = np.empty(POSE_SIZE)
     residuals = np.empty(lengths.size)
@@ -413,6 +407,17 @@ def _solve_start(manipulator: Manipulator, lengths: np.ndarray, stroke: float,
                               int(max_iterations), _TOLERANCES, pose, residuals)
     its, converged, stagnated, sigma, rms, worst, cable = figures
     return pose, residuals, sigma, its, converged, stagnated, rms, worst, cable
+
+
+def _solve_start_numpy(manipulator: Manipulator, lengths: np.ndarray, stroke: float,
+                       start: np.ndarray, max_iterations: int):
+    """`_solve_start` by `solve_batch` (the numpy reference; the tests compare the two)."""
+    solve = solve_batch(manipulator, lengths[None], np.array([stroke]), start[None],
+                        max_iterations)
+    return (solve.poses[0], solve.residuals_m[0], float(solve.sigma_min[0]),
+            int(solve.iterations[0]), bool(solve.converged[0]), bool(solve.stagnated[0]),
+            float(solve.residual_rms_m[0]), float(solve.residual_max_m[0]),
+            int(np.argmax(np.abs(solve.residuals_m[0]))))
 
 
 _TOLERANCES = np.array([STEP_TOLERANCE, GRADIENT_TOLERANCE, STEP_RCOND, INITIAL_DAMPING,
