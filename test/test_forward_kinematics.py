@@ -345,7 +345,7 @@ def test_kernel_matches_the_numpy_reference(manip):
           f'{worst[True]:.2e} (consistent lengths), {worst[False]:.2e} (a cable slack)')
 
 
-def test_results_match_those_of_the_numpy_path(manip, monkeypatch):
+def test_results_match_those_of_the_numpy_path(manip):
     """forward_kinematics with the kernel and with solve_batch behind it: the same statuses,
     starts, iterations and figures, over every kind of case of the tests above."""
     pose = a_pose(manip)
@@ -364,8 +364,12 @@ def test_results_match_those_of_the_numpy_path(manip, monkeypatch):
              ((lengths, pose[6] + 0.5, pose), {}),
              ((lengths[:7], pose[6], pose), {})]
     ours = [fk.forward_kinematics(manip, *args, **kwargs) for args, kwargs in calls]
-    monkeypatch.setattr(fk, '_solve_start', fk._solve_start_numpy)
-    refs = [fk.forward_kinematics(manip, *args, **kwargs) for args, kwargs in calls]
+
+    def reference(lengths, stroke, start=None, residual_tolerance_m=fk.RESIDUAL_TOLERANCE_M,
+                  max_iterations=fk.MAX_ITERATIONS):
+        return fk._forward_kinematics(manip, lengths, stroke, start, residual_tolerance_m,
+                                      max_iterations, fk._solve_start_numpy)
+    refs = [reference(*args, **kwargs) for args, kwargs in calls]
     for a, b in zip(ours, refs):
         assert (a.status, a.converged, a.starts_tried) == (b.status, b.converged, b.starts_tried)
         # the status and why; the figures after it differ in round-off (1e-15 m residuals)

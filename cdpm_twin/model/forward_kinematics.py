@@ -343,6 +343,14 @@ def forward_kinematics(manipulator: Manipulator, lengths_m, stroke_m, start=None
     algorithm of `solve_batch` to ~1e-14; ~20-50 us per warm start against ~4 ms through the
     batched numpy path); fewer than 6 cables take `solve_batch`.
     """
+    return _forward_kinematics(manipulator, lengths_m, stroke_m, start, residual_tolerance_m,
+                               max_iterations, _solve_start)
+
+
+def _forward_kinematics(manipulator, lengths_m, stroke_m, start, residual_tolerance_m,
+                        max_iterations, solve_start) -> ForwardKinematicsResult:
+    """`forward_kinematics` with each start solved by `solve_start` (`_solve_start`, or the
+    numpy reference `_solve_start_numpy` for the tests and the benchmark)."""
     checked = _check_input(manipulator, lengths_m, stroke_m, start)
     if isinstance(checked, str):
         return _invalid(manipulator, checked)
@@ -356,7 +364,7 @@ def forward_kinematics(manipulator: Manipulator, lengths_m, stroke_m, start=None
             starts = start[None]
         else:
             starts = fallback_starts(manipulator, stroke)
-        solves = [_solve_start(manipulator, lengths, stroke, row, max_iterations)
+        solves = [solve_start(manipulator, lengths, stroke, row, max_iterations)
                   for row in starts]
         tried += len(starts)
         # prefer converged solves, then the smallest residual; of unconverged ones the first

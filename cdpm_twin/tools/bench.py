@@ -31,8 +31,10 @@ across runs. Rows:
 6. workspace sweep with every criterion: poses/s (workspace.sweep_workspace, numpy) and the
    fast batch check on the same poses.
 7. forward kinematics of one set of measured lengths, warm-started 1-5 cm / 0.02 rad off,
-   time per call (median): `forward_kinematics.forward_kinematics` against scipy's
-   least_squares (MINPACK LM) with the same analytic Jacobian on the same lengths and starts.
+   time per call (median, p99): `forward_kinematics.forward_kinematics` (the compiled
+   single-start kernel) against the numpy path it replaced (`solve_batch` behind the same
+   wrapper) and scipy's least_squares (MINPACK LM) with the same analytic Jacobian on the same
+   lengths and starts; also without a start (the three fallback starts). Goal <= 150 us.
 
 --quick (CI smoke test): short runs, about 40-60 s with a warm numba cache; the first run on a
 machine also compiles fast_check (~20 s; `compile_s` in the JSON) and motion.py's kernels.
@@ -75,7 +77,7 @@ GOALS = {
     '4': 'p99 <= 2 ms, 0 lost, twin p99 <= 1.25x bare',
     '5': '0 lost',
     '6': 'report',
-    '7': 'report',
+    '7': '<= 150 us warm-started',
 }
 PACKAGE_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -288,12 +290,15 @@ def row1(ctx) -> dict:
 
 
 def row7(ctx) -> dict:
-    """Forward kinematics per call against scipy least_squares on the same lengths/starts."""
+    """Forward kinematics per call (the compiled single-start kernel) against the numpy path
+    it replaced (solve_batch behind the same wrapper) and scipy least_squares, on the same
+    lengths/starts, warm-started and cold (no start: the three fallback starts)."""
     from scipy.optimize import least_squares
 
-    from ..model.forward_kinematics import forward_kinematics
+    from ..model import forward_kinematics as fk
     from ..model.kinematics import inverse_kinematics, jacobian_pose
     manip, s = ctx['manipulator'], ctx['s']
+    load_s = fk.warm_up()                              # compile or cache load of the kernel
     rng = np.random.default_rng(12)
     poses = random_poses(64, seed=12)
     poses[:, 3:6] *= 0.5                               # +-0.3 rad
@@ -305,7 +310,19 @@ def row7(ctx) -> dict:
     m = manip.cable_count
 
     def ours(case):
-        return forward_kinematics(manip, case[0], case[1], case[2])
+        return fk.forward_kinematics(manip, case[0], case[1], case[2])
+
+    def numpy_path(case):
+        return fk._forward_kinematics(manip, case[0], case[1], case[2],
+                                      fk.RESIDUAL_TOLERANCE_M, fk.MAX_ITERATIONS,
+                                      fk._solve_start_numpy)
+
+    def ours_cold(case):
+        return fk.forward_kinematics(manip, case[0], case[1])
+
+    def numpy_cold(case):
+        return fk._forward_kinematics(manip, case[0], case[1], None, fk.RESIDUAL_TOLERANCE_M,
+                                      fk.MAX_ITERATIONS, fk._solve_start_numpy)
 
     def scipy_lm(case):
         length, stroke, start = case
@@ -317,24 +334,59 @@ def row7(ctx) -> dict:
             return jacobian_pose(manip, np.r_[x6, stroke])[:m, :6]
         return least_squares(fun, start[:6], jac=jac, method='lm', xtol=1e-12, ftol=1e-12)
 
-    worst = {'ours': max(float(np.max(np.abs(ours(c).pose - p))) for c, p in zip(cases, poses)),
-             'scipy': max(float(np.max(np.abs(scipy_lm(c).x - p[:6])))
-                          for c, p in zip(cases, poses))}
-    calls = max(s.baseline_calls, 64)
+    worst = {name: max(float(np.max(np.abs(f(c).pose - p))) for c, p in zip(cases, poses))
+             for name, f in (('ours', ours), ('numpy', numpy_path), ('ours_cold', ours_cold))}
+    worst['scipy'] = max(float(np.max(np.abs(scipy_lm(c).x - p[:6])))
+                         for c, p in zip(cases, poses))
+    statuses = {name: sorted({f(c).status for c in cases})
+                for name, f in (('ours', ours), ('ours_cold', ours_cold))}
+    fast_calls = max(s.single_calls, 64)
+    slow_calls = max(s.baseline_calls, 64)
+    samples = {name: [] for name in ('ours', 'numpy', 'scipy', 'ours_cold', 'numpy_cold')}
+
+    def measure(name, function, calls):
+        def run_once():
+            times = _per_call_us(function, cases, calls)
+            samples[name].append(times)
+            return np.median(times)
+        return run_once
     medians = _interleaved({
-        'ours': lambda: np.median(_per_call_us(ours, cases, calls)),
-        'scipy': lambda: np.median(_per_call_us(scipy_lm, cases, calls)),
+        'ours': measure('ours', ours, fast_calls),
+        'numpy': measure('numpy', numpy_path, slow_calls),
+        'scipy': measure('scipy', scipy_lm, slow_calls),
+        'ours_cold': measure('ours_cold', ours_cold, slow_calls),
+        'numpy_cold': measure('numpy_cold', numpy_cold, max(s.baseline_calls // 4, 16)),
     }, s.repeat)
-    fk_us, scipy_us = _median(medians['ours']), _median(medians['scipy'])
+    median = {k: _median(v) for k, v in medians.items()}
+    p99 = {k: float(np.percentile(np.concatenate(v), 99)) for k, v in samples.items()}
     return {
-        'figures': {'forward_kinematics_us_median': fk_us,
-                    'forward_kinematics_max_pose_error': worst['ours']},
-        'baseline': {'scipy_least_squares_lm_us_median': scipy_us,
+        'figures': {'forward_kinematics_us_median': median['ours'],
+                    'forward_kinematics_us_p99': p99['ours'],
+                    'forward_kinematics_cold_start_us_median': median['ours_cold'],
+                    'forward_kinematics_cold_start_us_p99': p99['ours_cold'],
+                    'forward_kinematics_max_pose_error': worst['ours'],
+                    'forward_kinematics_cold_max_pose_error': worst['ours_cold'],
+                    'kernel_compile_or_load_s': load_s,
+                    'speedup_vs_scipy': median['scipy'] / median['ours']},
+        'baseline': {'numpy_path_us_median': median['numpy'],
+                     'numpy_path_us_p99': p99['numpy'],
+                     'numpy_path_cold_start_us_median': median['numpy_cold'],
+                     'numpy_path_max_pose_error': worst['numpy'],
+                     'scipy_least_squares_lm_us_median': median['scipy'],
+                     'scipy_least_squares_lm_us_p99': p99['scipy'],
                      'scipy_max_pose_error': worst['scipy']},
-        'speedup_vs_baseline': scipy_us / fk_us,
-        'meets_goal': True,
-        'details': {'calls_per_repetition': calls, 'repetitions': s.repeat,
-                    'poses': '64 of random_poses (angles halved), starts 1-5 cm, 0.02 rad off',
+        'speedup_vs_baseline': median['numpy'] / median['ours'],
+        'meets_goal': bool(median['ours'] <= 150.0 and statuses['ours'] == ['converged']),
+        'details': {'calls_per_repetition': {'ours': fast_calls, 'numpy': slow_calls,
+                                             'scipy': slow_calls, 'ours_cold': slow_calls,
+                                             'numpy_cold': max(s.baseline_calls // 4, 16)},
+                    'repetitions': s.repeat,
+                    'poses': '64 of random_poses (angles halved), starts 1-5 cm, 0.02 rad off;'
+                             ' cold: no start (fallback_starts)',
+                    'baseline': 'numpy path = solve_batch behind the same wrapper (the '
+                                'implementation before the kernel)',
+                    'statuses': statuses,
+                    'p99': 'over all calls of all repetitions',
                     'per_repetition_medians_us': medians},
     }
 
