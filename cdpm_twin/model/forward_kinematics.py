@@ -340,8 +340,11 @@ def forward_kinematics(manipulator: Manipulator, lengths_m, stroke_m, start=None
     residual_tolerance_m: largest |l_meas - l(X)| [m] of a consistent solution.
 
     Each start is solved by the compiled single-start kernel (`fk_kernel.solve_one`, the
-    algorithm of `solve_batch` to ~1e-14; ~20-50 us per warm start against ~4 ms through the
-    batched numpy path); fewer than 6 cables take `solve_batch`.
+    algorithm of `solve_batch` to ~1e-14 for consistent lengths; ~60 us per warm-started call,
+    ~20 us of it the kernel, against ~3.6 ms through the batched numpy path; bench row 7);
+    fewer than 6 cables take `solve_batch`. The first call in a process compiles the kernel
+    (~10 s once per machine and source version, then a ~0.2-0.6 s cache load): call
+    `warm_up` where that must not happen in a time-critical thread.
     """
     return _forward_kinematics(manipulator, lengths_m, stroke_m, start, residual_tolerance_m,
                                max_iterations, _solve_start)
