@@ -163,6 +163,16 @@ class Probe:
         self.markers = []
         self.node.create_subscription(MarkerArray, 'markers', self._store(self.markers),
                                       MARKER_QOS)
+        from cdpm_twin.nodes.gate_state import GATE_STATE_QOS, GATE_STATE_TOPIC
+        self.approved, self.gate_states, self.measured_verdicts = [], [], []
+        self.node.create_subscription(JointState, 'approved_setpoints',
+                                      self._store(self.approved), STREAM_QOS)
+        self.node.create_subscription(DiagnosticStatus, GATE_STATE_TOPIC,
+                                      self._store(self.gate_states), GATE_STATE_QOS)
+        self.node.create_subscription(DiagnosticStatus, 'measured_verdict',
+                                      self._store(self.measured_verdicts), VERDICT_QOS)
+        self.rejection_pub = self.node.create_publisher(DiagnosticStatus, 'rejected_commands',
+                                                        STREAM_QOS)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -214,6 +224,20 @@ class Probe:
                     and self.node.count_publishers('clearances') >= 1
                     and self.node.count_publishers('candidate_setpoints') >= 1)
         wait_until(ready, timeout, what='discovery of kinematics_node and safety_monitor')
+
+    def gate(self, since: float = 0.0):
+        """The newest gate_state (parsed) received at or after `since`, or None."""
+        from cdpm_twin.nodes.gate_state import parse_gate_state
+        if self.gate_states and self.gate_states[-1][0] >= since:
+            return parse_gate_state(self.gate_states[-1][1])
+        return None
+
+    def wait_gate(self, predicate, timeout: float = 5.0, since: float = 0.0):
+        """The first newest gate_state that satisfies `predicate` (TimeoutError if none)."""
+        def found():
+            gate = self.gate(since)
+            return gate if gate is not None and predicate(gate) else None
+        return self.wait_for(found, timeout, 'gate_state')
 
     def verdict_for(self, stamp: str):
         for _, v in reversed(self.verdicts):

@@ -64,7 +64,7 @@ from rclpy.qos import qos_profile_system_default
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from ..model import fast_check, motion
+from ..model import fast_check, fk_kernel, forward_kinematics, motion
 from ..model.collision import collision_model
 from ..model.command_check import CommandChecker, CommandVerdict
 from ..model.measured_state import MeasuredState
@@ -130,6 +130,27 @@ PARAMETERS = {
                      'default empty: none', None),
 }
 RATE_WINDOW_S = 1.0
+CHECKED_STAMPS_KEPT = 100_000     # 100 s of a 1 kHz stream
+
+
+class RecentSet:
+    """The last `size` items added, for membership tests (bounded memory)."""
+
+    def __init__(self, size: int):
+        self._items: set = set()
+        self._order: collections.deque = collections.deque()
+        self._size = size
+
+    def add(self, item) -> None:
+        if item in self._items:
+            return
+        self._items.add(item)
+        self._order.append(item)
+        if len(self._order) > self._size:
+            self._items.discard(self._order.popleft())
+
+    def __contains__(self, item) -> bool:
+        return item in self._items
 # the robot's measured joint state, as a ros2_control joint_state_broadcaster publishes it
 # (SystemDefaultsQoS: reliable, transient local, depth 1 on Fast DDS)
 MEASURED_TOPIC = 'measured_joint_states'
@@ -284,12 +305,18 @@ class SafetyMonitor(Node):
         self._checker = CommandChecker(self._manipulator, self._thresholds)
         # from the cache: loaded here, before subscribing (the first command is not slow);
         # cold: compiled in the background while every command is vetoed as not ready
-        self._kernels = KernelReadiness(self._checker.warm_up,
-                                        (fast_check.__file__, motion.__file__),
-                                        self.get_logger())
+        self._kernels = KernelReadiness(self._warm_up_kernels,
+                                        (fast_check.__file__, motion.__file__,
+                                         fk_kernel.__file__), self.get_logger())
         self._start_pose_problem: str | None = None    # why the state file gave no pose
         self._start_pose_source = 'none'
         self._start_pose_stamp = ''
+        try:   # the default place may not exist yet (first start for this user)
+            os.makedirs(os.path.dirname(os.path.abspath(self._state_file)), mode=0o700,
+                        exist_ok=True)
+        except OSError as error:
+            self.get_logger().error(f'state file {self._state_file}: its folder cannot be '
+                                    f'made ({error.strerror}): every approval will be vetoed')
         self._state_writer = AtomicStateWriter(self._state_file)
         self._measured = MeasuredState(self._manipulator, self._checker.fast_checker,
                                        self._measured_timeout_s, self._start_pose_tolerance)
@@ -306,6 +333,7 @@ class SafetyMonitor(Node):
         self._gate_signature = None
         self._last_gate_time = -math.inf
         self._approved_gid = ''
+        self._checked_stamps = RecentSet(CHECKED_STAMPS_KEPT)   # stamps that got a verdict
         self._state_writes = 0
         self._state_write_sum_us = 0.0
         self._state_write_max_us = 0.0
@@ -465,6 +493,12 @@ class SafetyMonitor(Node):
         self._state_write_sum_us += elapsed_us
         self._state_write_max_us = max(self._state_write_max_us, elapsed_us)
 
+    def _warm_up_kernels(self) -> None:
+        """Every kernel the monitor runs: the command check (pose and motion) and the
+        forward kinematics of the measured state."""
+        self._checker.warm_up()
+        forward_kinematics.warm_up()
+
     def _refuse_parameter_change(self, parameters) -> SetParametersResult:
         # Reached only if a read-only descriptor was bypassed: a second, explicit refusal.
         names = ', '.join(p.name for p in parameters)
@@ -495,6 +529,7 @@ class SafetyMonitor(Node):
         self._last_check_time = now
         self._arrivals.append(now)
         stamp_msg, stamp = command.stamp_msg(), stamp_text(command.stamp)
+        self._checked_stamps.add(stamp)
         report, reasons, approved = None, [], None
         try:
             if not self._kernels.ready:
@@ -710,6 +745,14 @@ class SafetyMonitor(Node):
         except MalformedCommand as error:
             self._reject(REJECTION_TOPIC, notice_stamp(msg), error.reason)
             return
+        if notice.stamp in self._checked_stamps:
+            # a notice can never overwrite a verdict: the kinematics node rejects a command
+            # instead of forwarding it, so a notice for a checked stamp is forged (or stale)
+            self._counts['rejection_notices_for_checked_commands'] += 1
+            self.get_logger().warning(
+                f'ignored a rejection notice for {notice.stamp}, a command already checked '
+                '(forged?)', throttle_duration_sec=1.0)
+            return
         self._reject(notice.topic, notice.stamp, notice.reason)
 
     def _reject(self, topic: str, stamp: str, reason: str) -> None:
@@ -869,6 +912,8 @@ class SafetyMonitor(Node):
             'rejected_pose_command_6dof', 'rejected_pose_to_check',
             f'rejected_{REJECTION_TOPIC}')}
         counts['rejection_notices'] = self._rejection_sub.received
+        counts['rejection_notices_for_checked_commands'] = \
+            self._counts['rejection_notices_for_checked_commands']
         counts['rejection_notices_dropped'] = (self._rejection_sub.overload
                                                + self._rejection_sub.lost)
         counts.update({k: v for k, v in sorted(self._counts.items())

@@ -1,4 +1,4 @@
-"""Compile the nodes' numba kernels (per-pose check, motion check) into the on-disk cache.
+"""Compile the nodes' numba kernels (per-pose, motion and forward kinematics) into the cache.
 
   python -m cdpm_twin.tools.warm_up [--simd] [--threads]
 
@@ -27,7 +27,9 @@ def main(argv=None) -> int:
     from ..model.manipulator import thesis_manipulator
     from ..model.numba_cache import cache_root
     start = time.perf_counter()
+    from ..model import forward_kinematics
     CommandChecker(thesis_manipulator()).warm_up()
+    forward_kinematics.warm_up()
     if options.simd or options.threads:
         warm_up(thesis_manipulator(), parallel=options.threads, simd=options.simd)
     print(f'numba kernels ready in {time.perf_counter() - start:.1f} s (cache: {cache_root()})')
