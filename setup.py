@@ -45,6 +45,7 @@ setup(
             'bringup = cdpm_twin.nodes.bringup:main',
             'twin_container = cdpm_twin.nodes.twin_container:main',
             'sim_robot = cdpm_twin.nodes.sim_robot:main',
+            'winch_driver = cdpm_twin.nodes.winch_driver:main',
             'cdpm-twin = cdpm_twin.cli:main',
         ],
     },

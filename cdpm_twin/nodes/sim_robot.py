@@ -1,5 +1,8 @@
 """The simulated robot: follows `approved_setpoints`, publishes `measured_joint_states`.
 
+(`setpoints_topic` names what it follows: approved_setpoints by default, or a winch driver's
+output, e.g. `actuator_commands` of `winch_driver`: command -> gate -> driver -> robot.)
+
 It stands in for the real machine's ros2_control stack: 8 winches (cable lengths, m) and the
 prismatic joint (stroke s23, m), each a rate- and acceleration-limited follower
 (`cdpm_twin.model.actuators.ActuatorFollower`) toward the latest approved position; its state
@@ -30,7 +33,7 @@ import sys
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import InvalidTopicNameException, ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_system_default
@@ -64,6 +67,8 @@ PARAMETERS = {
     'initial_pose': (Parameter.Type.DOUBLE_ARRAY, 'Start pose X = [x y z phi_x phi_y phi_z '
                      's23] (m, rad): the actuators start at rest at its inverse kinematics; '
                      "empty: the manipulator's centre pose", None),
+    'setpoints_topic': (APPROVED_TOPIC, 'The setpoints followed: approved_setpoints, or a '
+                        "winch driver's output (command -> gate -> driver -> robot)", None),
     'rate_hz': (100.0, 'Simulation step and measured_joint_states rate [Hz]', (1.0, 1000.0)),
     'cable_speed_limit_mps': (0.5, 'Speed limit of each winch (cable length rate) [m/s]',
                               (1e-6, 100.0)),
@@ -102,14 +107,19 @@ class SimRobot(Node):
         self._received = 0
         self._ignored = 0
         self._measured_pub = self.create_publisher(JointState, MEASURED_TOPIC, MEASURED_QOS)
-        self.create_subscription(JointState, APPROVED_TOPIC, self._on_setpoints, SETPOINT_QOS)
+        try:
+            self._setpoints_topic = self.create_subscription(
+                JointState, self._values['setpoints_topic'], self._on_setpoints,
+                SETPOINT_QOS).topic_name
+        except InvalidTopicNameException as error:
+            raise StartupError(f"parameter 'setpoints_topic': {error}") from None
         # Simulated time advances one fixed dt per tick: the limits hold exactly whatever the
         # timer's jitter; a process that falls behind makes the robot slower, never faster.
         self.create_timer(self._follower.dt, self._on_tick)
         self.get_logger().info(
             f"manipulator '{self._manipulator.name}' from {self._manipulator_file}; start at "
             f'q = {self._initial_positions.tolist()} (pose {self._initial_pose.tolist()}); '
-            f"{self._values['rate_hz']} Hz")
+            f"{self._values['rate_hz']} Hz; following {self._setpoints_topic}")
 
     # -- parameters ----------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
@@ -141,6 +151,8 @@ class SimRobot(Node):
             except ParameterException as error:
                 raise StartupError(f"parameter '{name}': {error}") from None
         self._values = values
+        if not values['setpoints_topic']:
+            raise StartupError("parameter 'setpoints_topic': must not be empty")
         self._manipulator_file = (values['manipulator_file']
                                   or package_share_path('params', 'thesis_manipulator.yaml'))
         try:
@@ -214,7 +226,7 @@ class SimRobot(Node):
         except ValueError as error:
             self._ignored += 1
             self.get_logger().warning(
-                f'ignored unreadable {APPROVED_TOPIC} ({self._ignored} so far): {error}',
+                f'ignored unreadable {self._setpoints_topic} ({self._ignored} so far): {error}',
                 throttle_duration_sec=1.0)
 
     def measured_positions(self) -> np.ndarray:
