@@ -316,6 +316,9 @@ class WinchDriver(Node):
 
     def _report_foreign(self, decision) -> None:
         reason = '; '.join(r for r in decision.reasons if 'publisher' in r)
+        if self._approved.verified_total == 0 and self._approved.subscription \
+                .get_publisher_count() <= 1 and len(self._gids) <= 1:
+            return     # start-up: the first publisher is not verified yet (no finding)
         if reason != self._foreign_reason:
             self.get_logger().error(f'{self._approved_name}: {reason}: holding, setpoints '
                                     'ignored')
