@@ -226,7 +226,8 @@ class SimRobot(Node):
         except ValueError as error:
             self._ignored += 1
             self.get_logger().warning(
-                f'ignored unreadable {self._setpoints_topic} ({self._ignored} so far): {error}',
+                f"ignored unreadable {self._values['setpoints_topic']} ({self._ignored} so far): "
+                f'{error}',
                 throttle_duration_sec=1.0)
 
     def measured_positions(self) -> np.ndarray:
