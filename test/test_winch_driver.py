@@ -48,6 +48,7 @@ DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 83) % 100 + 101
 ROGUE_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 89) % 100 + 101
 ALONE_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 97) % 100 + 101
 INPROCESS_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 61) % 100 + 101
+CHAIN_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 67) % 100 + 101
 
 
 def status_values(status) -> dict:
@@ -74,7 +75,7 @@ class DriverProbe:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(f'{name}_{os.getpid()}', context=self.context)
         self.lock = threading.Lock()
-        self.outputs, self.approved, self.statuses = [], [], []
+        self.outputs, self.approved, self.statuses, self.gates = [], [], [], []
         self.check_pub = self.node.create_publisher(JointState, 'pose_to_check', self.qos)
         self.node.create_subscription(JointState, 'actuator_commands',
                                       self._store(self.outputs), deep)
@@ -82,6 +83,11 @@ class DriverProbe:
                                       self._store(self.approved), deep)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       deep)
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        from cdpm_twin.nodes.gate_state import GATE_STATE_QOS
+        self.node.create_subscription(DiagnosticStatus, 'gate_state', self._store(self.gates),
+                                      GATE_STATE_QOS)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -234,9 +240,14 @@ def test_follows_approved_setpoints_and_holds_when_the_monitor_is_killed(tmp_pat
         assert len(before) >= 40 and len(after) >= 30
         first_hold = next(i for i, (_, m) in enumerate(after) if is_zero(m.velocity))
         hold_time = after[first_hold][0] - t_kill
-        print(f'\nhold after kill -9: {hold_time * 1e3:.1f} ms (bound gate_timeout_s '
-              f'{GATE_TIMEOUT_S * 1e3:.0f} ms + one period {PERIOD_S * 1e3:.0f} ms)')
+        last_gate = max(t for t, _ in probe.snapshot('gates') if t < t_kill)
+        since_gate = after[first_hold][0] - last_gate
+        print(f'\nhold after kill -9: {hold_time * 1e3:.1f} ms; after the last gate_state '
+              f'(received {(t_kill - last_gate) * 1e3:.1f} ms before the kill): '
+              f'{since_gate * 1e3:.1f} ms (bound gate_timeout_s {GATE_TIMEOUT_S * 1e3:.0f} ms '
+              f'+ one period {PERIOD_S * 1e3:.0f} ms)')
         assert hold_time <= GATE_TIMEOUT_S + PERIOD_S + HOLD_SLACK_S
+        assert GATE_TIMEOUT_S - 0.05 <= since_gate <= GATE_TIMEOUT_S + PERIOD_S + HOLD_SLACK_S
         last_accepted = tuple(after[first_hold - 1][1].position) if first_hold else \
             tuple(before[-1][1].position)
         held = after[first_hold:]
@@ -316,6 +327,45 @@ def test_a_short_lived_rogue_publisher_is_never_followed(tmp_path):
         probe.close()
         stop_process(monitor)
         assert stop_process(driver) == 0, read_log(driver)[-3000:]
+
+
+def test_chain_command_gate_driver_sim_robot(tmp_path):
+    """monitor -> driver -> sim_robot (setpoints_topic:=actuator_commands): the robot ends
+    exactly at the last approved positions, and it moves only while the driver outputs."""
+    from rclpy.qos import qos_profile_system_default
+    from sensor_msgs.msg import JointState
+
+    sim = spawn_node('sim_robot', params_path('sim_robot.yaml'), str(tmp_path / 'sim.log'),
+                     CHAIN_DOMAIN_ID, ['-p', 'setpoints_topic:=actuator_commands'])
+    monitor = driver = probe = commander = None
+    try:
+        monitor, driver, probe, commander = start_following(tmp_path, CHAIN_DOMAIN_ID)
+        measured = []
+        probe.node.create_subscription(JointState, 'measured_joint_states',
+                                       lambda m: measured.append(np.array(m.position)),
+                                       qos_profile_system_default)
+        time.sleep(0.5)
+        commander.stop()
+        # the monitor's stream goes stale: its explicit hold, followed by the driver
+        wait_until(lambda: probe.snapshot('approved')
+                   and is_zero(probe.snapshot('approved')[-1][1].velocity), 5.0,
+                   what="the monitor's hold")
+        last = np.array(probe.snapshot('approved')[-1][1].position)
+        wait_until(lambda: measured and np.array_equal(measured[-1], last), 10.0,
+                   what='the robot to reach the last approved positions')
+        assert np.array_equal(measured[-1], last)
+        assert float(np.max(np.abs(last - measured[0]))) > 0.01     # it did move
+        assert 'following /actuator_commands' in read_log(sim)
+        assert_alive(monitor, driver, sim)
+    finally:
+        if commander is not None:
+            commander.stop()
+        if probe is not None:
+            probe.close()
+        for proc in (monitor, driver):
+            if proc is not None:
+                stop_process(proc)
+        assert stop_process(sim) == 0, read_log(sim)[-3000:]
 
 
 def status_time(probe, status) -> float:
