@@ -216,6 +216,26 @@ def test_rogue_publisher_on_approved_setpoints_is_reported(system, rogue_name):
                       since=time.monotonic())
 
 
+def test_a_rogue_publisher_living_30_ms_is_reported(system):
+    """A writer that matches, publishes once and is destroyed within ~50 ms: gone before most
+    looks at the graph, it is still counted by DDS's matched status and reported."""
+    probe = system['probe']
+    since = time.monotonic()
+    rogue = spawn(['-c', ROGUE, 'rogue_flash', '0.03'], os.path.join(system['folder'],
+                                                                    'rogue_flash.log'),
+                  DOMAIN_ID)
+    assert rogue.wait(60) == 0
+    try:
+        status = probe.wait_status(PUBLISHERS_STATUS, lambda s: s.level == s.ERROR,
+                                   timeout=15.0, since=since)
+    except TimeoutError:
+        raise AssertionError([(t - since, s.level, s.message) for t, s in
+                              probe.statuses(PUBLISHERS_STATUS, since)]) from None
+    assert int(values(status)['foreign_publishers_matched']) >= 1, status
+    probe.wait_status(PUBLISHERS_STATUS, lambda s: s.level == s.OK, timeout=30.0,
+                      since=time.monotonic())
+
+
 # -- SROS2 ---------------------------------------------------------------------------------------
 def fastdds_library():
     found = sorted(glob.glob(os.path.join(sys.prefix, 'lib', 'libfastrtps.so*')))

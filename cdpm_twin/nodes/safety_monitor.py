@@ -52,6 +52,8 @@ import time
 
 import numpy as np
 import rclpy
+from rclpy.event_handler import QoSSubscriptionEventType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -131,6 +133,41 @@ PARAMETERS = {
 }
 RATE_WINDOW_S = 1.0
 CHECKED_STAMPS_KEPT = 100_000     # 100 s of a 1 kHz stream
+FOREIGN_REPORT_S = 10.0           # a short-lived rogue publisher stays reported this long
+
+
+class PublisherWatch:
+    """DDS's count of writers ever matched on a topic, from a best-effort reader of this
+    node's own that is never taken from (not in any executor: no wake-ups, no copies) and
+    whose subscription-matched status is polled (~5 us)."""
+
+    def __init__(self, node: Node, topic: str):
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.BEST_EFFORT)
+        with node.handle:
+            self._reader = _rclpy.Subscription(node.handle, JointState,
+                                               node.resolve_topic_name(topic),
+                                               qos.get_c_qos_profile())
+        with self._reader:
+            self._event = _rclpy.EventHandle(self._reader,
+                                             QoSSubscriptionEventType.RCL_SUBSCRIPTION_MATCHED)
+        self._total = 0
+        self._seen = 1        # this node's own writer
+
+    def new_foreign_matches(self) -> int:
+        """Writers other than this node's own matched since the last call."""
+        with self._event:
+            info = self._event.take_event()
+        if info is not None:
+            self._total = max(self._total, int(info.total_count))
+        new = max(0, self._total - self._seen)
+        self._seen = max(self._seen, self._total)
+        return new
+
+    def destroy(self) -> None:
+        """Before the node is destroyed (rcl wants its entities gone first)."""
+        self._event.destroy_when_not_in_use()
+        self._reader.destroy_when_not_in_use()
 
 
 class RecentSet:
@@ -334,6 +371,8 @@ class SafetyMonitor(Node):
         self._last_gate_time = -math.inf
         self._approved_gid = ''
         self._checked_stamps = RecentSet(CHECKED_STAMPS_KEPT)   # stamps that got a verdict
+        self._foreign_matches = 0                      # other writers ever on approved_setpoints
+        self._last_foreign_time = -math.inf
         self._state_writes = 0
         self._state_write_sum_us = 0.0
         self._state_write_max_us = 0.0
@@ -366,6 +405,7 @@ class SafetyMonitor(Node):
                                                            VERDICT_QOS)
         self._tracking_pub = self.create_publisher(JointState, 'tracking_error', STREAM_QOS)
         self._approved_gid = self._own_publisher_gid()
+        self._publisher_watch = PublisherWatch(self, APPROVED_TOPIC)
         # the robot's measured state (as a ros2_control joint_state_broadcaster publishes it)
         self.create_subscription(JointState, MEASURED_TOPIC, self._on_measured,
                                  MEASURED_QOS)
@@ -492,6 +532,10 @@ class SafetyMonitor(Node):
         self._state_writes += 1
         self._state_write_sum_us += elapsed_us
         self._state_write_max_us = max(self._state_write_max_us, elapsed_us)
+
+    def destroy_node(self):
+        self._publisher_watch.destroy()
+        return super().destroy_node()
 
     def _warm_up_kernels(self) -> None:
         """Every kernel the monitor runs: the command check (pose and motion) and the
@@ -724,6 +768,8 @@ class SafetyMonitor(Node):
             return
         if not self._approved_gid:
             self._approved_gid = self._own_publisher_gid()
+            if not self._approved_gid:
+                return     # not yet in the graph: a gate_state without it is no gate_state
         self._gate_signature, self._last_gate_time = signature, now
         self._gate_sequence += 1
         self._gate_pub.publish(gate_state_message(
@@ -817,12 +863,24 @@ class SafetyMonitor(Node):
         self._publish_diagnostics(only_on_change=True)
 
     def _watch_publishers(self) -> None:
+        # a writer that matched since the last look, even one already gone again (a rogue
+        # that lives 30 ms is missed by a look at the graph every tick, not by DDS's count)
+        new = self._publisher_watch.new_foreign_matches()
+        if new:
+            self._foreign_matches += new
+            self._last_foreign_time = time.monotonic()
+            self.get_logger().error(
+                f'{new} publisher(s) other than this monitor matched '
+                f'{self._approved_pub.topic_name} ({self._foreign_matches} so far): only the '
+                'safety monitor may publish approved setpoints')
         infos = self.get_publishers_info_by_topic(self._approved_pub.topic_name)
         me = (self.get_name(), self.get_namespace())
         others = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos
                          if (i.node_name, i.node_namespace) != me})
         if len(infos) >= 2 and not others:
             others = [f'{len(infos)} publishers']  # e.g. a second publisher in this node
+        if not others and time.monotonic() - self._last_foreign_time < FOREIGN_REPORT_S:
+            others = [f'{self._foreign_matches} short-lived publisher(s), gone again']
         if others and others != self._other_publishers:
             self.get_logger().error(
                 f'another publisher on {self._approved_pub.topic_name}: {", ".join(others)}: '
@@ -968,7 +1026,8 @@ class SafetyMonitor(Node):
             'approved_setpoints publishers', error if self._other_publishers else ok,
             ('another publisher on approved_setpoints: ' + ', '.join(self._other_publishers))
             if self._other_publishers else 'safety monitor is the only publisher',
-            {'others': ', '.join(self._other_publishers)}))
+            {'others': ', '.join(self._other_publishers),
+             'foreign_publishers_matched': self._foreign_matches}))
         # Who listens (matched subscriptions per output: the actuator, recorders, viewers):
         # a message published before a subscriber is matched never reaches it (volatile
         # durability), so whoever starts a monitor waits for this before commanding it.
