@@ -13,6 +13,11 @@ recorder:
       - clearances
       - /diagnostics
       - markers
+      - gate_state
+      - measured_joint_states
+      - measured_pose
+      - measured_verdict
+      - tracking_error
     # Bag directory to create; '' = ./bags_out/cdpm_twin_<YYYYmmdd_HHMMSS>. Must not exist.
     output_dir: ''
     split_size_bytes: 0          # [bytes] new .mcap file at this size; 0 = never

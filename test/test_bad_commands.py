@@ -60,6 +60,11 @@ def pose_stamped(stamp, q=GOOD_QUATERNION, frame='world', position=GOOD_6DOF_POS
     return msg
 
 
+def serialized(msg) -> bytes:
+    from cdpm_twin.bag_io.cdr import serialize
+    return serialize(msg)
+
+
 def wire_nul(msg, text):
     """The CDR bytes of msg with the 'X' in `text` (a frame id or name) made a NUL byte: rclpy
     cuts a NUL when it serialises, so a client that wants one on the wire writes bytes."""
@@ -87,6 +92,19 @@ BAD_COMMANDS = [
     ('nul_name', 'pose_command', lambda s: wire_nul(joint_state(
         s, name=['x', 'y', 'z', 'phi_x', 'phi_y', 'phi_z', 's23Xevil']), 's23Xevil'),
      "name 7 's23\\x00evil' contains a NUL byte"),
+    # 10 MB: refused from its size alone, before anything is deserialised
+    ('payload_10mb', 'pose_command', lambda s: serialized(joint_state(
+        s, effort=[0.0] * 1_310_720)), 'bytes (at most 8192'),
+    ('payload_10mb_to_check', 'pose_to_check', lambda s: serialized(joint_state(
+        s, effort=[0.0] * 1_310_720)), 'bytes (at most 8192'),
+    # truncated CDR: the names are intact, the arrays end early
+    ('truncated_cdr', 'pose_command', lambda s: serialized(joint_state(s))[:-20],
+     'does not deserialise as JointState'),
+    ('truncated_cdr_to_check', 'pose_to_check', lambda s: serialized(joint_state(s))[:-20],
+     'does not deserialise as JointState'),
+    # garbage after a valid encapsulation header and stamp
+    ('garbage_cdr', 'pose_to_check', lambda s: serialized(joint_state(s))[:12]
+     + bytes(range(7, 250)), 'header.frame_id is not a terminated string'),
     ('nan', 'pose_command', lambda s: joint_state(
         s, position=[5.0, math.nan, 4.5, 0.0, 0.0, 0.0, 2.5]), "position of 'y' is nan"),
     ('inf', 'pose_command', lambda s: joint_state(
@@ -206,6 +224,12 @@ def test_rejections_are_counted_and_nothing_is_approved(twin):
     assert not [m for _, m in twin.probe.candidates if m.header.stamp.nanosec == BAD_CODE]
     assert not [m for _, m in twin.probe.clearances if m.header.stamp.nanosec == BAD_CODE]
     assert twin.approved(code=BAD_CODE) == []
+    # the nodes never stopped reporting while they handled all of it (10 MB messages too)
+    for name in ('cdpm_twin/safety_monitor: verdicts', 'cdpm_twin/kinematics_node: commands'):
+        arrivals = [t for t, array in list(twin.probe.diagnostics)
+                    if any(st.name == name for st in array.status)]
+        assert len(arrivals) > 10, name
+        assert max(np.diff(arrivals)) <= 1.0, (name, max(np.diff(arrivals)))
 
 
 def test_good_commands_still_approved_afterwards(twin):

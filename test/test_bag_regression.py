@@ -12,7 +12,7 @@ import pytest
 
 from cdpm_twin.bag_io.reader import read_bag_messages
 from cdpm_twin.model.manipulator import package_share_path
-from cdpm_twin.tools.main_job import Listener, run_trajectory, stamp_ns
+from cdpm_twin.tools.main_job import Listener, command_steps, run_trajectory, stamp_ns
 
 DOMAIN_ID = int(os.environ['ROS_DOMAIN_ID']) % 100 + 131
 TOLERANCE = 1e-12
@@ -64,9 +64,13 @@ def test_replaying_a_committed_bag_reproduces_its_outputs(live, name):
     bag = package_share_path('bags', f'thesis_{name}')
     approved, clearances, verdicts = recorded_outputs(bag)
     assert approved and clearances and verdicts
-    run = run_trajectory(name, bag, context, listener, str(tmp), rate_factor=2.0)
+    run = run_trajectory(name, bag, context, listener, str(tmp), rate_factor=2.0,
+                         commission=True)
     out = run.outputs
-    assert sorted(out['approved']) == sorted(approved)
+    # the approvals of the commands (the holds carry the monitor's clock: not reproducible)
+    commands = set(command_steps(bag))
+    approved = {s: v for s, v in approved.items() if s in commands}
+    assert {s for s in out['approved'] if s in commands} == set(approved)
     for stamp, (position, velocity, effort) in approved.items():
         live_position, live_velocity, live_effort = out['approved'][stamp]
         assert np.max(np.abs(np.subtract(live_position, position))) <= TOLERANCE
@@ -94,4 +98,5 @@ def test_committed_bags_read_back_completely_with_both_readers(name):
     assert counts['rosbags'] == counts['mcap'] == listed
     steps = {'a': 201, 'b': 201, 'c': 101, 'd': 101}[name]
     assert listed['/pose_command'] == listed['/verdict'] == listed['/clearances'] == steps
-    assert listed['/approved_setpoints'] == {'a': 201, 'b': 125, 'c': 70, 'd': 27}[name]
+    # the approvals and one hold: after the first veto (b, c, d), when the stream went stale (a)
+    assert listed['/approved_setpoints'] == {'a': 201, 'b': 125, 'c': 70, 'd': 27}[name] + 1

@@ -61,7 +61,9 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from builtin_interfaces.msg import Time
+from builtin_interfaces.msg import Duration, Time
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from rclpy.qos import qos_profile_system_default
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
@@ -120,6 +122,8 @@ PARAMETERS = {
     'state_file': ('', 'Last approved pose kept here (replaced atomically before each '
                    'approval) and read at start-up; empty: the per-user default '
                    '($XDG_STATE_HOME or ~/.local/state)/cdpm_twin/<node name>.json', None),
+    'trajectory_time_from_start_s': (0.01, 'time_from_start of the one point of each '
+                                     'approved_trajectory message [s]', (0.0, 10.0)),
     'measured_state_timeout_s': (0.25, 'A measured joint state older than this is not where '
                                  'the robot is [s]', (0.001, 10.0)),
     'start_pose_tolerance': (0.01, 'A command starts from the measured pose when the robot is '
@@ -404,6 +408,12 @@ class SafetyMonitor(Node):
         self._measured_verdict_pub = self.create_publisher(DiagnosticStatus, 'measured_verdict',
                                                            VERDICT_QOS)
         self._tracking_pub = self.create_publisher(JointState, 'tracking_error', STREAM_QOS)
+        # the approved setpoints (and the holds) in the types ros2_control drivers take,
+        # each built only while subscribed (msg_docs/topics.md, driver-facing outputs)
+        self._trajectory_pub = self.create_publisher(JointTrajectory, 'approved_trajectory',
+                                                     STREAM_QOS)
+        self._positions_pub = self.create_publisher(Float64MultiArray, 'approved_positions',
+                                                    STREAM_QOS)
         self._approved_gid = self._own_publisher_gid()
         self._publisher_watch = PublisherWatch(self, APPROVED_TOPIC)
         # the robot's measured state (as a ros2_control joint_state_broadcaster publishes it)
@@ -482,6 +492,7 @@ class SafetyMonitor(Node):
         self._measured_timeout_s = values['measured_state_timeout_s']
         self._start_pose_tolerance = values['start_pose_tolerance']
         self._measured_period_s = values['measured_check_period_s']
+        self._time_from_start_s = values['trajectory_time_from_start_s']
         initial = values['initial_pose']
         initial = [] if initial is None else list(initial)
         if initial and len(initial) != 7:
@@ -620,6 +631,7 @@ class SafetyMonitor(Node):
             reasons = [check_error_reason(ArithmeticError('pose unsafe, no reason given'))]
         if approved is not None:
             self._approved_pub.publish(approved)
+            self._publish_driver_outputs(approved)
             self._last_approved_msg, self._hold_out = approved, False
             self._approvals += 1
             self._last_approval_stamp = stamp
@@ -738,9 +750,27 @@ class SafetyMonitor(Node):
         hold.header.stamp = self.get_clock().now().to_msg()
         hold.header.frame_id = last.header.frame_id
         self._approved_pub.publish(hold)
+        self._publish_driver_outputs(hold)
         self._hold_out = True
         self._holds += 1
         self._counts[f'holds_{why}'] += 1
+
+    def _publish_driver_outputs(self, setpoints: JointState) -> None:
+        """approved_trajectory (one point: positions, velocities, time_from_start) and
+        approved_positions (the nine positions), each only while some node subscribes."""
+        if self._trajectory_pub.get_subscription_count():
+            point = JointTrajectoryPoint(positions=list(setpoints.position),
+                                         velocities=list(setpoints.velocity))
+            seconds = self._time_from_start_s
+            point.time_from_start = Duration(sec=int(seconds),
+                                             nanosec=int(round((seconds % 1.0) * 1e9)))
+            trajectory = JointTrajectory(joint_names=list(setpoints.name), points=[point])
+            # stamp zero: "start now" for joint_trajectory_controller (a command's stamp is
+            # in the past by the time it arrives, and the controller would skip the point)
+            trajectory.header.frame_id = setpoints.header.frame_id
+            self._trajectory_pub.publish(trajectory)
+        if self._positions_pub.get_subscription_count():
+            self._positions_pub.publish(Float64MultiArray(data=list(setpoints.position)))
 
     def _gate_state(self, now: float) -> tuple[str, str]:
         if not self._kernels.ready:

@@ -791,6 +791,11 @@ class LatencyScenario:
         hops = (('pose_command', 'pose_to_check'), ('pose_to_check', 'approved_setpoints'))
         params = {node: ['--params-file', package_share_path('params', f'{node}.yaml')]
                   for node in ('kinematics_node', 'safety_monitor')}
+        # commissioned where the source's stream starts, with a state file of its own
+        from ..nodes.bringup import commissioning_parameters
+        commission = commissioning_parameters(
+            SAFE_POSE, os.path.join(self.workdir, 'safety_monitor_state.json'))
+        params['safety_monitor'] += [w for k, v in commission.items() for w in ('-p', f'{k}:={v}')]
         if self.kind == 'bare':
             for k, (sub, pub) in enumerate(hops, 1):
                 procs.start(f'relay_{k}', relay + ['relay', '--sub', sub, '--pub', pub,

@@ -304,9 +304,12 @@ def home(publisher, listener: Listener, pose, manipulator) -> bool:
 
 
 def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_dir: str,
-                   rate_factor: float) -> LiveRun:
-    """Home the robot to the trajectory's first pose, then replay the trajectory's command
-    bag through a fresh kinematics node + safety monitor."""
+                   rate_factor: float, commission: bool = False) -> LiveRun:
+    """Replay the trajectory's command bag through a fresh kinematics node + safety monitor.
+
+    With a (simulated) robot publishing its measured state, the robot is first homed to the
+    trajectory's first pose through the gate; with `commission` (no robot: the regression
+    test, the bag maker) the monitor is commissioned at that pose instead (initial_pose)."""
     import rclpy
     from ..bag_io.replay import replay_bag
     from ..nodes.bringup import start_node, stop_nodes
@@ -318,9 +321,14 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
         listener.pose_to_check_subscribers = None
     state_file = os.path.join(out_dir, 'state', f'safety_monitor_{name}.json')
     os.makedirs(os.path.dirname(state_file), exist_ok=True)
-    # no commissioning pose: the monitor learns where the robot is from its measured state
+    steps = command_steps(bag_path)
+    first_pose = min(steps.values())[1]
+    # without commissioning the monitor learns where the robot is from its measured state
+    from ..nodes.bringup import commissioning_parameters
+    monitor_parameters = (commissioning_parameters(first_pose, state_file) if commission
+                          else {'state_file': state_file})
     monitor = start_node('safety_monitor', os.path.join(params, 'safety_monitor.yaml'),
-                         {'state_file': state_file},
+                         monitor_parameters,
                          log_path=os.path.join(logs, f'safety_monitor_{name}.log'))
     kinematics = start_node('kinematics_node', os.path.join(params, 'kinematics_node.yaml'),
                             log_path=os.path.join(logs, f'kinematics_node_{name}.log'))
@@ -339,7 +347,6 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
                                                                 'not_ready'), 10.0):
             print(f'main job: the monitor did not learn where the robot is within 10 s '
                   f'(gate_state {listener.gate_state}); going on')
-        steps = command_steps(bag_path)
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
 
@@ -348,8 +355,7 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
             JointState, 'pose_command', QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                                                    reliability=ReliabilityPolicy.RELIABLE))
         wait_until(lambda: homing.get_subscription_count() >= 1, 10.0)
-        first_pose = min(steps.values())[1]
-        homed = home(homing, listener, first_pose, thesis_manipulator())
+        homed = commission or home(homing, listener, first_pose, thesis_manipulator())
         # a pause longer than the monitor's command_timeout_s: the replay is a new stream
         time.sleep(0.6)
         listener.reset()

@@ -52,14 +52,17 @@ def write_command_bag(name: str, path: str) -> int:
     return len(poses)
 
 
-def record_through_suite(command_bag: str, out_bag: str, log_dir: str) -> None:
-    """Replay a command bag through a fresh suite whose recorder writes `out_bag`."""
+def record_through_suite(command_bag: str, out_bag: str, log_dir: str, first_pose) -> None:
+    """Replay a command bag through a fresh suite whose recorder writes `out_bag`; the monitor
+    is commissioned at the trajectory's first pose (msg_docs/safety_monitor.md)."""
     import rclpy
 
     from ..bag_io.replay import replay_bag
-    from ..nodes.bringup import start_suite
+    from ..nodes.bringup import commissioning_parameters, start_suite
     from .main_job import wait_for_graph
-    suite = start_suite(bag_dir=out_bag, log_dir=log_dir)
+    state_file = os.path.join(log_dir, f'safety_monitor_state_{os.path.basename(out_bag)}.json')
+    suite = start_suite(bag_dir=out_bag, log_dir=log_dir, node_parameters={
+        'safety_monitor': commissioning_parameters(first_pose, state_file)})
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('thesis_bags_replay', context=context)
@@ -96,7 +99,7 @@ def main(argv=None) -> int:
             target = os.path.join(args.out, f'thesis_{name}')
             if os.path.exists(target):
                 shutil.rmtree(target)
-            record_through_suite(commands, target, tmp)
+            record_through_suite(commands, target, tmp, thesis_trajectory(name).poses()[0])
             print(f'{target}: {count} commands recorded with the outputs of the live suite')
     return 0
 
