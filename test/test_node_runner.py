@@ -63,3 +63,144 @@ def test_a_real_error_while_building_is_not_swallowed():
     assert done.returncode != 0
     assert 'ValueError: a bug in the constructor' in done.stderr, done.stderr[-2000:]
     assert 'stopped during start-up' not in done.stderr
+
+
+# A short-lived node with the nodes' draining subscription (its 20 ms timer, a handler that
+# publishes) and a 100 Hz timer of its own, under a 1 kHz command stream. SIGINT used to
+# reach it inside a callback: rclpy's handler shut the context down under the callback, or
+# Python raised KeyboardInterrupt in it ('[FATAL] Exception in 'timers' callback', or exit 1
+# with 'Unable to convert call argument'), in 1 of 12 to 7 of 20 stops measured.
+DRAINING_NODE = r'''
+import sys
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from cdpm_twin.nodes.draining import DrainingSubscription
+from cdpm_twin.nodes.node_runner import spin_nodes
+
+class Drainer(Node):
+    def __init__(self):
+        super().__init__('clean_stop_probe')
+        self.echo = self.create_publisher(JointState, 'clean_stop_echo', 10)
+        self.commands = DrainingSubscription(self, JointState, 'clean_stop_commands',
+                                             self.on_command)
+        self.create_timer(0.01, lambda: self.echo.publish(JointState()))
+
+    def on_command(self, msg):
+        sum(range(200))          # some work, so that a signal can land in the callback
+        self.echo.publish(msg)
+
+sys.exit(spin_nodes([Drainer], 'clean_stop_probe'))
+'''
+STOP_RUNS = 20
+
+
+def test_sigint_under_a_command_stream_stops_cleanly_every_time():
+    import threading
+    import time
+
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = str((int(env.get('ROS_DOMAIN_ID', '0')) + 41) % 100 + 101)
+    env['PYTHONPATH'] = os.pathsep.join(p for p in (REPO_ROOT, env.get('PYTHONPATH')) if p)
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+    node = rclpy.create_node('clean_stop_streamer', context=context)
+    commands = node.create_publisher(JointState, 'clean_stop_commands',
+                                     QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    streaming = threading.Event()
+    streaming.set()
+
+    def stream():
+        while streaming.is_set():
+            commands.publish(JointState(name=['a'], position=[1.0]))
+            time.sleep(0.001)
+
+    thread = threading.Thread(target=stream, daemon=True)
+    thread.start()
+    failures = []
+    try:
+        for run in range(STOP_RUNS):
+            proc = subprocess.Popen([sys.executable, '-c', DRAINING_NODE], env=env,
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+            deadline = time.monotonic() + 30
+            # until the node takes the stream (then its callbacks run when SIGINT comes)
+            while commands.get_subscription_count() < 1 and proc.poll() is None:
+                assert time.monotonic() < deadline, 'the probe node never subscribed'
+                time.sleep(0.02)
+            time.sleep(0.2 + 0.05 * (run % 5))     # vary where in its work the signal lands
+            proc.send_signal(signal.SIGINT)
+            output = proc.communicate(timeout=30)[0].decode(errors='replace')
+            if proc.returncode != 0 or 'FATAL' in output or 'Traceback' in output:
+                failures.append(f'run {run}: exit {proc.returncode}\n{output[-1500:]}')
+            # the next run must not count the old (dead) subscription as the new one
+            while commands.get_subscription_count() > 0:
+                assert time.monotonic() < deadline + 30, 'the old subscription stayed'
+                time.sleep(0.02)
+    finally:
+        streaming.clear()
+        thread.join(timeout=2)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert not failures, f'{len(failures)} of {STOP_RUNS} stops were not clean:\n' + \
+        '\n'.join(failures)
+
+
+def _draining_node(handler):
+    """A node with a draining subscription (handler as given) and 5 commands waiting in it."""
+    import time
+
+    import rclpy
+    from sensor_msgs.msg import JointState
+
+    from cdpm_twin.nodes.draining import RECEIVE_QOS, DrainingSubscription
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('draining_shutdown_probe', context=context)
+    drain = DrainingSubscription(node, JointState, 'draining_shutdown_commands', handler)
+    commands = node.create_publisher(JointState, 'draining_shutdown_commands', RECEIVE_QOS)
+    deadline = time.monotonic() + 10
+    while commands.get_subscription_count() < 1:
+        assert time.monotonic() < deadline, 'the subscription never matched'
+        time.sleep(0.02)
+    for _ in range(5):
+        commands.publish(JointState())
+    time.sleep(0.3)
+    return context, node, drain
+
+
+def test_a_draining_callback_while_the_context_shuts_down_does_not_raise():
+    """Another executor (not node_runner's) may run the timer after the context is shut
+    down: the handler's publish then fails, and that is no error of the node."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+    handled = []
+    echo = []
+
+    def handler(msg):
+        handled.append(msg)
+        echo[0].publish(msg)      # raises RCLError 'context is invalid' after shutdown
+
+    context, node, drain = _draining_node(handler)
+    echo.append(node.create_publisher(JointState, 'draining_shutdown_echo', 10))
+    rclpy.shutdown(context=context)
+    drain._on_timer()             # the timer callback, as the executor would call it
+    assert len(handled) == 1      # it did run the handler, whose publish failed
+    node.destroy_node()
+
+
+def test_a_draining_callback_error_with_the_context_up_still_raises():
+    import rclpy
+
+    def handler(_msg):
+        raise ValueError('a bug in the handler')
+
+    context, node, drain = _draining_node(handler)
+    try:
+        with pytest.raises(ValueError, match='a bug in the handler'):
+            drain._on_timer()
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

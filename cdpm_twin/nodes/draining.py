@@ -107,6 +107,7 @@ class DrainingSubscription:
         self._queue = collections.deque(maxlen=int(keep_newest))
         self._paused = False                    # budget used up: the timer resumes (_work)
         self._screen, self._on_screened = screen, on_screened
+        self._context = node.context
         self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos,
                                                      raw=screen is not None)
         # The message_lost event is taken by this subscription's timer, not by the executor:
@@ -142,8 +143,18 @@ class DrainingSubscription:
             self._note_lost(int(info.total_count))
 
     def _on_timer(self) -> None:
-        self._poll_lost()
-        self._work()
+        try:
+            self._poll_lost()
+            self._work()
+        except Exception:
+            self._raise_unless_shut_down()
+
+    def _raise_unless_shut_down(self) -> None:
+        """Re-raise the error being handled unless the context is shut down: then a take or
+        a handler's publish failed only because the process is stopping (node_runner stops
+        the executor before it shuts the context down; another executor may not)."""
+        if self._context.ok():
+            raise
 
     def _put(self, msg) -> None:
         self.received += 1
@@ -186,7 +197,10 @@ class DrainingSubscription:
             # a callback used up its budget: until the timer resumes, message events only
             # queue (cheap), so that the executor reaches the timers queued behind them
             return
-        self._work()
+        try:
+            self._work()
+        except Exception:
+            self._raise_unless_shut_down()
 
     def _handle(self, msg) -> None:
         if self._screen is None:

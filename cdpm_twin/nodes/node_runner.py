@@ -4,20 +4,65 @@ Shared by kinematics_node, safety_monitor and twin_container (both nodes in one 
 that all start, fail and stop alike: exit code 0 on a normal shutdown (SIGINT/SIGTERM, also
 while the nodes are still being built), 2 when start-up fails, with one line on stderr that
 names the parameter and no traceback.
+
+Signals: rclpy's own SIGINT/SIGTERM handlers are not installed. They shut the context down
+from rclpy's signal thread while a callback may be running in the executor, and chain to
+Python's SIGINT handler, which raises KeyboardInterrupt at whatever bytecode a callback is
+at; either made a stop log `[FATAL] Exception in 'timers' callback` (or exit 1 with
+`RuntimeError: Unable to convert call argument`) in about one SIGINT of three. Here a signal
+only asks the spin loop to stop; the executor stops, the nodes are destroyed, and only then
+is the context shut down. While the nodes are still being built, a signal interrupts the
+constructor (as before) and is a normal stop.
 """
 from __future__ import annotations
 
 import gc
 import os
+import signal
 import sys
+import threading
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.signals import SignalHandlerOptions
+
+# One spin slice of the main loop [s]: bounds how long an idle process takes to stop
+SPIN_SLICE_S = 0.1
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 class StartupError(Exception):
     """A parameter that stops start-up; the message names the key."""
+
+
+class _Stopped(BaseException):
+    """A stop signal that arrived while the nodes were being built."""
+
+
+class _StopSignals:
+    """SIGINT/SIGTERM handlers for the process's lifetime in spin_nodes: while `building`, a
+    signal raises _Stopped (the constructor is abandoned); afterwards it only sets
+    `requested`, which the spin loop reads between slices. (Nothing more: the handler runs
+    at any bytecode of the main thread, e.g. inside rclpy.Future while it holds its lock.)"""
+
+    def __init__(self):
+        self.requested = False
+        self.building = True
+        self._previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for signum in STOP_SIGNALS:
+                self._previous[signum] = signal.signal(signum, self._on_signal)
+
+    def _on_signal(self, _signum, _frame) -> None:
+        self.requested = True
+        if self.building:
+            raise _Stopped()
+
+    def restore(self) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous = {}
 
 
 def _try_shutdown() -> None:
@@ -50,30 +95,44 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
     """rclpy.init, build each of `node_classes` (in order, in one context: one DDS
     participant), spin them all with one EventsExecutor in this thread; the exit code."""
     use_participant_profile()
+    stop = _StopSignals()
     try:
-        rclpy.init(args=args)
+        # no rclpy signal handlers: ours stop the executor in this thread, and the context
+        # is shut down only after it has stopped (module docstring)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except _Stopped:
+        stop.restore()
+        _try_shutdown()
+        print(f'[{name}] stopped during start-up', file=sys.stderr)
+        return 0
     except Exception as error:  # noqa: BLE001 - e.g. an unreadable --params-file
+        stop.restore()
         print(f'[{name}] cannot start: {error}', file=sys.stderr)
         return 2
     nodes = []
     try:
         for node_class in node_classes:
             nodes.append(node_class())
+        stop.building = False     # from here on a signal only asks the spin loop to stop
     except StartupError as error:
+        stop.building = False
         print(f'[{name}] start-up failed: {error}', file=sys.stderr)
         for node in nodes:
             node.destroy_node()
         _try_shutdown()
+        stop.restore()
         return 2
     except BaseException as error:
-        # SIGINT/SIGTERM while the nodes were being built: rclpy's signal handler shut the
-        # context down under them (create_publisher: 'context is invalid'). A normal stop,
-        # as it would be a moment later in spin; anything else is a bug and propagates.
-        stopped = (isinstance(error, (KeyboardInterrupt, ExternalShutdownException))
-                   or not rclpy.ok())
+        # SIGINT/SIGTERM while the nodes were being built: our handler raised _Stopped in
+        # the constructor (C++ in between may have turned it into another error). A normal
+        # stop, as it would be a moment later in spin; anything else is a bug and propagates.
+        stop.building = False
+        stopped = (stop.requested or not rclpy.ok()
+                   or isinstance(error, (KeyboardInterrupt, ExternalShutdownException)))
         for node in nodes:
             node.destroy_node()
         _try_shutdown()
+        stop.restore()
         if not stopped:
             raise
         print(f'[{name}] stopped during start-up', file=sys.stderr)
@@ -90,16 +149,21 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
         for node in nodes:
             executor.add_node(node)
         # The EventsExecutor of rclpy 7.1.6 never runs a callback in spin() or in a wait
-        # without timeout (it busy-loops); waits with a timeout work, so spin in 1 s slices.
+        # without timeout (it busy-loops); waits with a timeout work, so spin in slices, and
+        # a stop signal is seen between two of them.
         never = rclpy.Future()
-        while rclpy.ok():
-            executor.spin_until_future_complete(never, timeout_sec=1.0)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while not stop.requested and rclpy.ok():
+            executor.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
+    except ExternalShutdownException:
         pass
     finally:
+        stop.building = False
+        # Stop the executor first (no callback runs after this), then destroy the nodes,
+        # then shut the context down: a callback never meets a shut-down context.
         if executor is not None:
             executor.shutdown()
         for node in reversed(nodes):
             node.destroy_node()
         _try_shutdown()
+        stop.restore()
     return 0
