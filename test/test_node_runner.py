@@ -132,6 +132,11 @@ def test_sigint_under_a_command_stream_stops_cleanly_every_time():
                 time.sleep(0.02)
             time.sleep(0.2 + 0.05 * (run % 5))     # vary where in its work the signal lands
             proc.send_signal(signal.SIGINT)
+            if run % 2:
+                # a second one while it stops (Ctrl-C reaches the whole process group,
+                # then bringup sends its own): still a clean stop
+                time.sleep(0.01 * (run % 7))
+                proc.send_signal(signal.SIGINT)
             output = proc.communicate(timeout=30)[0].decode(errors='replace')
             if proc.returncode != 0 or 'FATAL' in output or 'Traceback' in output:
                 failures.append(f'run {run}: exit {proc.returncode}\n{output[-1500:]}')

@@ -41,28 +41,34 @@ class _Stopped(BaseException):
 
 
 class _StopSignals:
-    """SIGINT/SIGTERM handlers for the process's lifetime in spin_nodes: while `building`, a
-    signal raises _Stopped (the constructor is abandoned); afterwards it only sets
+    """SIGINT/SIGTERM handlers for the rest of the process's life (spin_nodes is its main):
+    while `building`, a signal raises _Stopped (the constructor is abandoned); then it sets
     `requested`, which the spin loop reads between slices. (Nothing more: the handler runs
     at any bytecode of the main thread, e.g. inside rclpy.Future while it holds its lock.)"""
 
     def __init__(self):
         self.requested = False
         self.building = True
-        self._previous = {}
+        # not restored: a second signal while it stops (Ctrl-C reaches the whole process
+        # group, then bringup sends its own SIGINT) must not kill it
         if threading.current_thread() is threading.main_thread():
             for signum in STOP_SIGNALS:
-                self._previous[signum] = signal.signal(signum, self._on_signal)
+                signal.signal(signum, self._on_signal)
 
     def _on_signal(self, _signum, _frame) -> None:
         self.requested = True
+        self.ignore_further()
         if self.building:
             raise _Stopped()
 
-    def restore(self) -> None:
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
-        self._previous = {}
+    @staticmethod
+    def ignore_further() -> None:
+        """The process is stopping: ignore further stop signals. (Python's own handler
+        would raise KeyboardInterrupt, and at interpreter exit Python resets ours to the
+        default, which kills with -2: measured 1 of 10 double SIGINTs.)"""
+        if threading.current_thread() is threading.main_thread():
+            for signum in STOP_SIGNALS:
+                signal.signal(signum, signal.SIG_IGN)
 
 
 def _try_shutdown() -> None:
@@ -101,12 +107,10 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
         # is shut down only after it has stopped (module docstring)
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _Stopped:
-        stop.restore()
         _try_shutdown()
         print(f'[{name}] stopped during start-up', file=sys.stderr)
         return 0
     except Exception as error:  # noqa: BLE001 - e.g. an unreadable --params-file
-        stop.restore()
         print(f'[{name}] cannot start: {error}', file=sys.stderr)
         return 2
     nodes = []
@@ -120,7 +124,6 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
         for node in nodes:
             node.destroy_node()
         _try_shutdown()
-        stop.restore()
         return 2
     except BaseException as error:
         # SIGINT/SIGTERM while the nodes were being built: our handler raised _Stopped in
@@ -132,7 +135,6 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
         for node in nodes:
             node.destroy_node()
         _try_shutdown()
-        stop.restore()
         if not stopped:
             raise
         print(f'[{name}] stopped during start-up', file=sys.stderr)
@@ -165,5 +167,5 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
         for node in reversed(nodes):
             node.destroy_node()
         _try_shutdown()
-        stop.restore()
+        stop.ignore_further()
     return 0

@@ -280,6 +280,10 @@ def main(args: Optional[List[str]] = None) -> int:
 
     def on_signal(signum, _frame):
         stop['signal'] = signum
+        # stopping: a second signal (Ctrl-C to the group, then bringup's SIGINT) must not
+        # kill the process while it closes the bag, nor at exit, when Python resets handlers
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
