@@ -1,5 +1,6 @@
 # Parameters of the kinematics node (msg_docs/kinematics_node.md).
-kinematics_node:
+# keyed /**/<node>: the node of that name in any namespace (bringup --ros-args -r __ns:=...)
+/**/kinematics_node:
   ros__parameters:
     manipulator_file: ""         # read-only; empty: the thesis manipulator (params/thesis_manipulator.yaml)
     frame_id: world              # read-only; commands in another frame are dropped

@@ -1,6 +1,7 @@
 # Parameters of the recorder node (cdpm_twin/nodes/recorder.py); see msg_docs/recorder.md.
 # The node reads this file for its defaults; --ros-args -p / --params-file override it.
-recorder:
+# keyed /**/<node>: the node of that name in any namespace (bringup --ros-args -r __ns:=...)
+/**/recorder:
   ros__parameters:
     # Topics to record; relative names resolve in the node's namespace (root by default).
     topics:

@@ -1,7 +1,8 @@
 # Parameters of the safety monitor (msg_docs/safety_monitor.md). Every parameter is read-only:
 # a run-time request to change one is refused; restart the monitor with a new file instead.
 # An unknown key (a typo) or a non-finite / out-of-range value stops start-up.
-safety_monitor:
+# keyed /**/<node>: the node of that name in any namespace (bringup --ros-args -r __ns:=...)
+/**/safety_monitor:
   ros__parameters:
     manipulator_file: ""            # empty: the thesis manipulator (params/thesis_manipulator.yaml)
     frame_id: world                 # commands in another frame are rejected

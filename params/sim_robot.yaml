@@ -1,6 +1,7 @@
 # Parameters of the simulated robot (msg_docs/sim_robot.md). Read-only unless marked
 # "run time". An unknown key (a typo) or a non-finite / out-of-range value stops start-up.
-sim_robot:
+# keyed /**/<node>: the node of that name in any namespace (bringup --ros-args -r __ns:=...)
+/**/sim_robot:
   ros__parameters:
     manipulator_file: ""            # empty: the thesis manipulator (params/thesis_manipulator.yaml)
     # initial_pose: [5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 3.0]  # start pose X (m, rad); default: the centre pose

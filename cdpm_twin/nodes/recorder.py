@@ -118,8 +118,10 @@ def load_defaults(path: Optional[str] = None) -> dict:
         try:
             with open(path, encoding='utf-8') as f:
                 data = yaml.safe_load(f) or {}
-            params = (data.get('recorder') or data.get('/recorder') or {}).get(
-                'ros__parameters') or {}
+            # keyed by the node's name, fully qualified, /**/recorder (any namespace) or /**
+            entry = next((data[k] for k in ('recorder', '/recorder', '/**/recorder', '/**')
+                          if k in data), {})
+            params = entry.get('ros__parameters') or {}
             values.update({k: v for k, v in params.items() if k in DEFAULTS})
         except (OSError, yaml.YAMLError, AttributeError):
             pass
