@@ -17,9 +17,15 @@ What is given up: fault isolation between the two. A crash of either ends both, 
 the actuators without approved setpoints (fail-silent, not unsafe); a kinematics callback
 that runs long delays the monitor's checks of other sources. So separate processes stay the
 default; compose where latency and CPU per command matter more.
+
+`--node-param NODE:KEY:=VALUE` (before `--ros-args`) sets a parameter of one node only, e.g.
+`--node-param "safety_monitor:initial_pose:=[5.0, 5.0, 4.0, 0.0, 0.0, 0.0, 3.0]"`
+(commissioning: the kinematics node would refuse `initial_pose` from a `-p`).
 """
 from __future__ import annotations
 
+import argparse
+import functools
 import sys
 
 from .kinematics_node import KinematicsNode
@@ -29,12 +35,45 @@ from .safety_monitor import SafetyMonitor
 CONTAINER_NAME = 'twin_container'
 # the monitor first: its pose_to_check reader exists before the kinematics node's writer
 COMPOSED_NODES = (SafetyMonitor, KinematicsNode)
+NODE_NAMES = ('safety_monitor', 'kinematics_node')     # of COMPOSED_NODES, in order
+
+
+def node_overrides(specs) -> dict[str, list]:
+    """`--node-param NODE:KEY:=VALUE` -> {node: [rclpy Parameter]}: a parameter of one of the
+    two nodes (a `-p` would set it in both, and each refuses keys it does not know). VALUE
+    is YAML, as for `-p`; an empty VALUE sets nothing (a launch argument left empty)."""
+    import yaml
+    from rclpy.parameter import Parameter
+    out = {name: [] for name in NODE_NAMES}
+    for spec in specs:
+        node, sep, rest = spec.partition(':')
+        key, sep2, value = rest.partition(':=')
+        if not (sep and sep2 and key) or node not in out:
+            raise ValueError(f'--node-param {spec!r}: expected NODE:KEY:=VALUE with NODE one '
+                             f'of {", ".join(NODE_NAMES)}')
+        if not value.strip():
+            continue
+        out[node].append(Parameter(key, value=yaml.safe_load(value)))
+    return out
 
 
 def main(args=None) -> int:
     """Both nodes in this process; exit code 0 on a normal shutdown, 2 when start-up of
     either fails (one line on stderr naming the key)."""
-    return spin_nodes(COMPOSED_NODES, CONTAINER_NAME, args)
+    import rclpy.utilities
+    argv = sys.argv if args is None else args
+    parser = argparse.ArgumentParser(prog=CONTAINER_NAME)
+    parser.add_argument('--node-param', action='append', default=[],
+                        metavar='NODE:KEY:=VALUE', help='a parameter of one node only')
+    options = parser.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    try:
+        overrides = node_overrides(options.node_param)
+    except Exception as error:  # noqa: BLE001 - a bad value (YAML, type): one line
+        print(f'[{CONTAINER_NAME}] cannot start: {error}', file=sys.stderr)
+        return 2
+    nodes = [functools.partial(cls, parameter_overrides=overrides[name])
+             if overrides[name] else cls for cls, name in zip(COMPOSED_NODES, NODE_NAMES)]
+    return spin_nodes(nodes, CONTAINER_NAME, argv)
 
 
 if __name__ == '__main__':
