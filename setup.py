@@ -28,6 +28,7 @@ setup(
         *tree('params'),
         *tree('msg_docs'),
         *tree('bags'),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.xml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -22,7 +22,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NODE_EXECUTABLES = {'kinematics_node': 'kinematics_node', 'safety_monitor': 'safety_monitor',
                     'recorder': 'recorder'}
 ALL_EXECUTABLES = ('kinematics_node', 'safety_monitor', 'recorder', 'replay', 'bringup',
-                   'twin_container', 'sim_robot', 'cdpm-twin')
+                   'twin_container', 'sim_robot', 'winch_driver', 'cdpm-twin')
 
 
 @pytest.fixture(scope='module')
@@ -64,7 +64,8 @@ def test_every_executable_is_installed_where_ros2_run_looks(install):
         assert os.access(path, os.X_OK), path
     share = work / 'install' / 'cdpm_twin' / 'share' / 'cdpm_twin'
     for needed in ('package.xml', 'params/thesis_manipulator.yaml',
-                   'params/safety_monitor.yaml', 'msg_docs/topics.md'):
+                   'params/safety_monitor.yaml', 'msg_docs/topics.md', 'msg_docs/launch.md',
+                   'launch/cdpm_twin.launch.xml'):
         assert (share / needed).exists(), needed
 
 
