@@ -231,8 +231,13 @@ def _start_monitor(env, tmp_path, extra_env=None):
     full = dict(env, **(extra_env or {}))
     log = open(tmp_path / 'monitor.log', 'w')
     started = time.monotonic()
-    proc = subprocess.Popen([ros2_run_lookup(env, 'safety_monitor')], env=full, cwd=tmp_path,
-                            stdout=log, stderr=subprocess.STDOUT)
+    # commissioned (msg_docs/safety_monitor.md): else it knows no start pose and vetoes all
+    from cdpm_twin.nodes.bringup import commissioning_parameters
+    params = commissioning_parameters((5.0, 5.0, 5.0, 0.0, 0.0, 0.0, 3.0),
+                                      str(tmp_path / 'state.json'))
+    proc = subprocess.Popen([ros2_run_lookup(env, 'safety_monitor'), '--ros-args']
+                            + [w for k, v in params.items() for w in ('-p', f'{k}:={v}')],
+                            env=full, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT)
     log.close()
     return proc, started
 
