@@ -118,8 +118,10 @@ def load_defaults(path: Optional[str] = None) -> dict:
         try:
             with open(path, encoding='utf-8') as f:
                 data = yaml.safe_load(f) or {}
-            params = (data.get('recorder') or data.get('/recorder') or {}).get(
-                'ros__parameters') or {}
+            # keyed by the node's name, fully qualified, /**/recorder (any namespace) or /**
+            entry = next((data[k] for k in ('recorder', '/recorder', '/**/recorder', '/**')
+                          if k in data), {})
+            params = entry.get('ros__parameters') or {}
             values.update({k: v for k, v in params.items() if k in DEFAULTS})
         except (OSError, yaml.YAMLError, AttributeError):
             pass
@@ -280,6 +282,10 @@ def main(args: Optional[List[str]] = None) -> int:
 
     def on_signal(signum, _frame):
         stop['signal'] = signum
+        # stopping: a second signal (Ctrl-C to the group, then bringup's SIGINT) must not
+        # kill the process while it closes the bag, nor at exit, when Python resets handlers
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
