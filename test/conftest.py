@@ -1,6 +1,6 @@
 """Test set-up shared by every test module.
 
-Every process that starts rclpy here must discover only on this machine (DESIGN.md section 3),
+Every process that starts rclpy here must discover only on this machine (doc/design.md §15),
 so the environment is set before any test imports rclpy, and subprocesses inherit it.
 """
 import os

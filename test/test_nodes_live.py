@@ -5,7 +5,7 @@ twin_container process (nodes/twin_container.py; the recorder and the probe stay
 The test process (a Probe node) publishes the thesis trajectories as pose_command, stamped
 (sec = step, 1-based; nanosec = a code per run) so that every reply maps to its step. A third
 process records approved_setpoints and checks every message against the model itself
-(test/live_helpers.py). Known results (DESIGN.md, thesis 4.2): d first collides at step 28
+(test/live_helpers.py). Known results (doc/design.md §9, thesis 4.2): d first collides at step 28
 (cable_1/cable_5 and cable_4/cable_8); b is force-closure singular from step 126 to 201; a is
 safe throughout.
 """

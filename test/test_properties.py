@@ -3,7 +3,7 @@
 - Random valid poses and random valid geometries (frame points, anchors, bodies, axis, radii,
   limits, masses built through `manipulator_from_dict`): `check_poses` never raises, every
   figure is finite, every clearance equals the pair's true distance minus the radii, and the
-  pair table is the one of DESIGN.md section 1, all rebuilt here independently (own rotation
+  pair table is the one of doc/design.md §4, all rebuilt here independently (own rotation
   from scipy, own capsules, own pair list, own distance: a nested convex minimisation by
   ternary search, not the segment routine of the model).
 - Verdicts are stable: a perturbation of 1e-12 (far below every threshold's meaning) changes a
@@ -83,7 +83,7 @@ def brute_force_distance(a0, a1, b0, b1, iterations=200):
 
 
 def reference_capsules(params: dict, pose):
-    """name -> (start, end, radius) of every capsule, from the definitions (DESIGN.md 1)."""
+    """name -> (start, end, radius) of every capsule, from the definitions (doc/design.md §4)."""
     pose = np.asarray(pose, dtype=float)
     rot = Rotation.from_euler('XYZ', pose[3:6]).as_matrix()     # intrinsic XYZ = Rx Ry Rz
     o2, s23 = pose[:3], pose[6]

@@ -3,7 +3,7 @@
 All vectors are in the world frame CS1 unless a name says otherwise; lengths in m, angles in
 rad. Every function takes a batch of poses of shape (..., 7) (see `pose`).
 
-Two Jacobians, because the thesis's eq. 3.2.12 is not dq/dX (DESIGN.md erratum 4):
+Two Jacobians, because the thesis's eq. 3.2.12 is not dq/dX (doc/design.md §13, erratum 4):
 - `jacobian_twist`: J (9 x 7) with qdot = J @ [v, omega, s23dot], omega the angular velocity
   in CS1 (eq. 3.2.12 with the sign of rows 1-8 corrected, erratum 3).
 - `jacobian_pose`: dq/dX (9 x 7) with qdot = dq/dX @ Xdot, Xdot the rates of the pose

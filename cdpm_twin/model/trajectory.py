@@ -1,9 +1,9 @@
 """Trajectories as waypoints with step counts, and the four trajectories of thesis section 4.2.
 
 A trajectory is a start pose and a list of (waypoint, steps): "N steps" to a waypoint means
-N further poses, linearly interpolated in pose space, ending on the waypoint (DESIGN.md
-section 1). So simulation a, two legs of 100 steps, is 201 poses X_1 ... X_201; step k is
-pose k (1-based).
+N further poses, linearly interpolated in pose space, ending on the waypoint
+(doc/design.md §9). So simulation a, two legs of 100 steps, is 201 poses X_1 ... X_201;
+step k is pose k (1-based).
 
 File formats (`load_trajectory`):
 - YAML: `waypoints: [{pose: [x, y, z, phi_x, phi_y, phi_z, s23], steps: N}, ...]`; the first

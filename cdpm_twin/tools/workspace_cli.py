@@ -33,7 +33,7 @@ from ..model.manipulator import load_manipulator, package_share_path
 from ..model.safety import load_thresholds
 from ..model import workspace as ws
 
-# The thesis's simulations c/d sample phi_x at (k - 1) pi / 800, k = 1..101 (DESIGN.md 1).
+# The thesis's simulations c/d sample phi_x at (k - 1) pi / 800, k = 1..101 (doc/design.md §9).
 THESIS_PHI_STEP_RAD = math.pi / 800
 # Published first-collision angles (thesis eqs. 4.2.11, 4.2.12), rad, and their steps.
 THESIS_FIRST_COLLISION = {'s23_max': (0.10603, 28), 's23_min': (0.27489, 71)}
