@@ -347,14 +347,22 @@ def recorder_main(argv) -> int:
             problems.append('efforts differ from the model tensions / zeta_9')
         return problems
 
+    previous = {'positions': None}
+
     def on_message(msg):
+        # the monitor's hold: the previous positions again, zero velocity (nothing new)
+        hold = (previous['positions'] == list(msg.position) and len(msg.velocity) == len(
+            msg.position) and all(v == 0.0 for v in msg.velocity))
+        previous['positions'] = list(msg.position)
         try:
-            problems = check(msg)
+            problems = [] if hold else check(msg)
         except Exception as error:  # noqa: BLE001 - a malformed message is a finding
             problems = [f'unreadable setpoints: {error}']
-        out.write(json.dumps({'stamp': stamp_text(msg.header.stamp), 'ok': not problems,
-                              'problems': problems, 'received': time.time(),
-                              'position': list(msg.position)}) + '\n')
+        row = {'stamp': stamp_text(msg.header.stamp), 'ok': not problems,
+               'problems': problems, 'received': time.time(), 'position': list(msg.position)}
+        if hold:
+            row['hold'] = True
+        out.write(json.dumps(row) + '\n')
         out.flush()
 
     rclpy.init()
@@ -452,7 +460,7 @@ class Twin:
 
     def approved(self, key: str | None = None, code: int | None = None) -> list[dict]:
         """The recorder's entries (all, of one stamp, or of one nanosec code)."""
-        rows = [r for r in read_jsonl(self.approved_path) if 'stamp' in r]
+        rows = [r for r in read_jsonl(self.approved_path) if 'stamp' in r and not r.get('hold')]
         if key is not None:
             rows = [r for r in rows if r['stamp'] == key]
         if code is not None:

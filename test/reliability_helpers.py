@@ -183,9 +183,19 @@ def read_log(proc) -> str:
         return ''
 
 
-def approved_rows(path: str, topic: str | None = None) -> list[dict]:
-    """Rows of approved_setpoints (topic None) or of another recorded topic."""
-    return [r for r in read_jsonl(path) if 'stamp' in r and r.get('topic') == topic]
+def is_hold(positions, velocities, previous_positions) -> bool:
+    """A message on approved_setpoints is the monitor's hold (msg_docs/topics.md) when it
+    repeats the previous message's positions exactly with zero velocity: nothing new to
+    check (the positions were checked when they were approved)."""
+    return (previous_positions is not None and list(positions) == list(previous_positions)
+            and len(velocities) == len(positions) and all(v == 0.0 for v in velocities))
+
+
+def approved_rows(path: str, topic: str | None = None, holds: bool = False) -> list[dict]:
+    """Rows of approved_setpoints (topic None; without the holds unless `holds`) or of
+    another recorded topic."""
+    return [r for r in read_jsonl(path) if 'stamp' in r and r.get('topic') == topic
+            and (holds or not r.get('hold'))]
 
 
 def wait_ready(path: str, timeout: float = 20.0, what: str = 'recorder'):
@@ -218,6 +228,8 @@ def verify_approved(rows: list[dict], commanded: dict, manipulator=None, thresho
     for row in rows:
         if row.get('names') is not None and row['names'] != names:
             problems.append(f"{row['stamp']}: names {row['names']}")
+        if row.get('hold'):
+            continue          # an exact repeat of the approval before it, at zero velocity
         if row['stamp'] not in commanded:
             problems.append(f"{row['stamp']}: approved, but no well-formed command had it")
             continue
@@ -514,6 +526,8 @@ def recorder_main(options) -> int:
     out = open(options.out, 'a', encoding='utf-8')
     buffer: list[str] = []
 
+    last_positions = {}
+
     def on_message(topic):
         def callback(msg):
             stamp = msg.header.stamp
@@ -522,6 +536,9 @@ def recorder_main(options) -> int:
                    't': time.time()}
             if topic != options.topic:
                 row['topic'] = topic
+            elif is_hold(row['p'], row['v'], last_positions.get(topic)):
+                row['hold'] = True
+            last_positions[topic] = row['p']
             buffer.append(json.dumps(row))
         return callback
 

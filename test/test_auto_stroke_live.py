@@ -39,7 +39,9 @@ def expected_strokes(poses6):
 
 
 def stamp(k):
-    return (4000, k + 1)
+    """Commands 1 s apart by their stamps: the automatic stroke may move 0.05 m per command,
+    which the monitor's stroke rate limit (2.5 m/s) allows at up to 50 commands/s."""
+    return (4000 + k, 1)
 
 
 @pytest.fixture(scope='module')
@@ -74,7 +76,8 @@ def run(tmp_path_factory):
 def test_a_safe_stroke_exists_and_is_found_at_every_step(run):
     poses6, strokes, verdicts, twin = run
     assert [v.message for v in verdicts] == ['approved'] * 201
-    rows = {r['stamp']: r for r in twin.approved() if r['stamp'].startswith('4000.')}
+    sent = {stamp_text(stamp(k)) for k in range(201)}
+    rows = {r['stamp']: r for r in twin.approved() if r['stamp'] in sent}
     assert len(rows) == 201 and all(r['ok'] for r in rows.values()), \
         [r['problems'] for r in rows.values() if not r['ok']][:3]
     live = np.array([rows[stamp_text(stamp(k))]['position'][8] for k in range(201)])

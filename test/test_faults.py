@@ -289,9 +289,10 @@ def test_restarted_monitor_without_state_is_conservative(suite):
     s.wait_monitor_ready()
     verdict = s.command(home, (9001, 1))
     assert verdict.message.startswith('veto: '), verdict.message
-    assert 'state' in verdict.message and 'last approved pose' in verdict.message
+    assert verdict.message.startswith('veto: start pose unknown'), verdict.message
     time.sleep(0.5)
     assert '9001.000000001' not in {r['stamp'] for r in s.rows()}
     status = s.probe.wait_status(MONITOR_STATUS + 'start pose', timeout=5.0,
                                  since=time.monotonic())
-    assert status.level == status.ERROR and 'no last approved pose' in status.message
+    assert status.level == status.ERROR and 'start pose unknown' in status.message
+    assert 'missing' in values(status)['state_file_problem']

@@ -216,14 +216,36 @@ def test_rogue_publisher_on_approved_setpoints_is_reported(system, rogue_name):
                       since=time.monotonic())
 
 
+# A rogue that waits until every reader of approved_setpoints is matched (so that its message
+# is delivered, the monitor's watch included), publishes once and is gone 30 ms later.
+ROGUE_FLASH = r'''
+import sys, time, rclpy
+from sensor_msgs.msg import JointState
+rclpy.init()
+node = rclpy.create_node(sys.argv[1])
+pub = node.create_publisher(JointState, 'approved_setpoints', 10)
+end = time.monotonic() + 20.0
+while pub.get_subscription_count() < int(sys.argv[2]) and time.monotonic() < end:
+    time.sleep(0.005)
+msg = JointState(name=['winch_%d' % i for i in range(1, 9)] + ['prismatic'],
+                 position=[1.0] * 9)
+msg.header.frame_id = 'world'
+pub.publish(msg)
+time.sleep(0.03)
+node.destroy_node()
+rclpy.try_shutdown()
+'''
+
+
 def test_a_rogue_publisher_living_30_ms_is_reported(system):
-    """A writer that matches, publishes once and is destroyed within ~50 ms: gone before most
+    """A writer that matches, publishes once and is destroyed 30 ms later: gone before most
     looks at the graph, it is still counted by DDS's matched status and reported."""
     probe = system['probe']
     since = time.monotonic()
-    rogue = spawn(['-c', ROGUE, 'rogue_flash', '0.03'], os.path.join(system['folder'],
-                                                                    'rogue_flash.log'),
-                  DOMAIN_ID)
+    readers = probe.node.count_subscribers('approved_setpoints')
+    assert readers >= 2          # the monitor's watch and the approved-setpoints recorder
+    rogue = spawn(['-c', ROGUE_FLASH, 'rogue_flash', str(readers)],
+                  os.path.join(system['folder'], 'rogue_flash.log'), DOMAIN_ID)
     assert rogue.wait(60) == 0
     try:
         status = probe.wait_status(PUBLISHERS_STATUS, lambda s: s.level == s.ERROR,

@@ -8,7 +8,11 @@ command's motion starts from: the measured pose while it is fresh and consistent
 gate has approved nothing yet or the robot is farther than `start_tolerance` from the last
 approved pose (it is not where the gate thinks); else None (the last approved pose stands).
 `problem(now_s)` says when a fresh measurement must stop every approval: forward kinematics
-failed or found the lengths inconsistent (a slack or mis-zeroed cable).
+failed or found the lengths inconsistent (a slack or mis-zeroed cable) while the robot is at
+rest (every measured actuator speed at most REST_SPEED_MPS, or no speeds measured). A robot
+in motion may measure inconsistent lengths for a moment (winches that do not move in step);
+that is reported (measured_verdict), and such a pose is never a motion's start, but it stops
+nothing.
 """
 from __future__ import annotations
 
@@ -20,6 +24,8 @@ from .fast_check import FastChecker, FastResult
 from .forward_kinematics import STATUS_CONVERGED, ForwardKinematicsResult, forward_kinematics
 from .manipulator import Manipulator
 
+REST_SPEED_MPS = 1e-3     # actuators this slow are at rest: an inconsistency is then a fault
+
 
 @dataclasses.dataclass(frozen=True)
 class MeasuredSample:
@@ -28,6 +34,7 @@ class MeasuredSample:
     lengths_m: np.ndarray              # (m,) measured cable lengths
     stroke_m: float                    # measured s23
     received_s: float                  # monotonic arrival time
+    at_rest: bool                      # no measured actuator speed above REST_SPEED_MPS
     fk: ForwardKinematicsResult
     check: FastResult | None           # None when the solve did not converge
 
@@ -54,8 +61,10 @@ class MeasuredState:
         self.updates = 0
         self.inconsistent = 0
 
-    def update(self, lengths_m, stroke_m: float, received_s: float) -> MeasuredSample:
-        """Solve and check one measurement; it becomes `last`."""
+    def update(self, lengths_m, stroke_m: float, received_s: float,
+               speeds_mps=None) -> MeasuredSample:
+        """Solve and check one measurement (speeds: the m + 1 measured actuator speeds,
+        m/s, or None if not measured); it becomes `last`."""
         warm = None
         if self.last is not None and np.all(np.isfinite(self.last.fk.pose)):
             warm = self.last.fk.pose
@@ -63,8 +72,9 @@ class MeasuredState:
         check = None
         if fk.status == STATUS_CONVERGED:
             check = self._checker.check(fk.pose)
+        at_rest = speeds_mps is None or bool(np.all(np.abs(speeds_mps) <= REST_SPEED_MPS))
         sample = MeasuredSample(np.asarray(lengths_m, dtype=float).copy(), float(stroke_m),
-                                float(received_s), fk, check)
+                                float(received_s), at_rest, fk, check)
         self.last = sample
         self.updates += 1
         self.inconsistent += 0 if sample.consistent else 1
@@ -80,9 +90,10 @@ class MeasuredState:
         """Why a fresh measurement forbids approvals (forward kinematics failed or the lengths
         are inconsistent), or None."""
         sample = self.fresh(now_s)
-        if sample is None or sample.consistent:
+        if sample is None or sample.consistent or not sample.at_rest:
             return None
-        return f'measured state: forward kinematics {sample.fk.status}: {sample.fk.reason}'
+        return (f'measured state at rest: forward kinematics {sample.fk.status}: '
+                f'{sample.fk.reason}')
 
     def start_pose(self, now_s: float, last_approved: np.ndarray | None) -> np.ndarray | None:
         """The measured pose (7,) as the start of the next command's motion, or None."""

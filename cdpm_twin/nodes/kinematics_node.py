@@ -68,6 +68,10 @@ REJECTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 # The status is due a little before diagnostics_period_s, so that timer jitter and delivery
 # never make a gap between two statuses longer than the period.
 DIAGNOSTICS_TIMER_FACTOR = 0.9
+# The automatic stroke moves at most this fraction of the stroke's speed limit between two
+# 6-DOF commands stamped at most STROKE_RATE_WINDOW_S apart (the monitor's stream window).
+STROKE_RATE_MARGIN = 0.95
+STROKE_RATE_WINDOW_S = 0.5
 # The monitor publishes gate_state every 0.05 s: this long without one, it is gone (reported
 # within MONITOR_TIMEOUT_S + MONITOR_WATCH_PERIOD_S, < 1 s).
 MONITOR_TIMEOUT_S = 0.3
@@ -81,6 +85,7 @@ class KinematicsNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._declare_parameters()
         self._last_stroke_m: float | None = None   # s23 of the last valid 7-DOF command
+        self._last_stroke_stamp_s: float | None = None   # stamp of the last automatic stroke
         self._forwarded = 0
         self._dropped = collections.Counter()
         self._last_drop_reason = ''
@@ -202,6 +207,7 @@ class KinematicsNode(Node):
             self._drop('pose_command', msg.header.stamp, error)
             return
         self._last_stroke_m = float(command.pose[6])
+        self._last_stroke_stamp_s = command.stamp_s
         self._forward(command)
 
     def _on_pose_command_6dof(self, msg: PoseStamped) -> None:
@@ -215,10 +221,18 @@ class KinematicsNode(Node):
             return
         if self._stroke_resolution == 'automatic':
             # the first 6-DOF command may choose anywhere in the range; later ones move s23 by
-            # at most max_stroke_step_m, so the stroke stays continuous
+            # at most max_stroke_step_m, and no faster than the stroke's rate limit allows
+            # between the two stamps (else the monitor would veto it: rate_limit)
+            step = self._max_stroke_step_m
+            dt = (None if self._last_stroke_stamp_s is None
+                  else command.stamp_s - self._last_stroke_stamp_s)
+            if dt is not None and 0.0 < dt <= STROKE_RATE_WINDOW_S:
+                step = min(step, STROKE_RATE_MARGIN * self._manipulator.stroke_speed_max_mps
+                           * dt)
+            self._last_stroke_stamp_s = command.stamp_s
             choice = resolve_stroke(self._manipulator, command.pose[:6], self._thresholds,
                                     previous_stroke=self._last_stroke_m,
-                                    max_stroke_step_m=self._max_stroke_step_m,
+                                    max_stroke_step_m=step,
                                     checker=self._fast if self._kernels.ready else None)
             command.pose[6] = choice.stroke
             self._last_stroke_m = float(choice.stroke)

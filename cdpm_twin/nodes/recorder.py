@@ -38,6 +38,8 @@ from .node_runner import use_participant_profile
 DEFAULT_TOPICS = [
     'pose_command', 'pose_command_6dof', 'candidate_setpoints', 'pose_to_check',
     'approved_setpoints', 'verdict', 'clearances', '/diagnostics', 'markers',
+    'gate_state', 'measured_joint_states', 'measured_pose', 'measured_verdict',
+    'tracking_error',
 ]
 
 #: Built-in defaults; params/recorder.yaml holds the same values (a test checks that).

@@ -701,7 +701,8 @@ class SafetyMonitor(Node):
         self._last_measured_process = now
         measured, received = pending
         positions = measured.positions_m
-        sample = self._measured.update(positions[:-1], positions[-1], received)
+        sample = self._measured.update(positions[:-1], positions[-1], received,
+                                       measured.rates_mps)
         self._publish_measured(measured.stamp, sample)
 
     def _publish_measured(self, stamp, sample) -> None:
