@@ -95,7 +95,8 @@ def test_committed_bags_read_back_completely_with_both_readers(name):
     meta = meta.get('rosbag2_bagfile_information', meta)
     listed = {t['topic_metadata']['name']: t['message_count']
               for t in meta['topics_with_message_count']}
-    assert counts['rosbags'] == counts['mcap'] == listed
+    # topics recorded without a message (the measured state: no robot here) list 0 messages
+    assert counts['rosbags'] == counts['mcap'] == {t: n for t, n in listed.items() if n}
     steps = {'a': 201, 'b': 201, 'c': 101, 'd': 101}[name]
     assert listed['/pose_command'] == listed['/verdict'] == listed['/clearances'] == steps
     # the approvals and one hold: after the first veto (b, c, d), when the stream went stale (a)

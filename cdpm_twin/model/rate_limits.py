@@ -27,77 +27,73 @@ CRITERION = 'rate_limit'
 @dataclasses.dataclass(frozen=True)
 class ApprovedMotion:
     """What the rate check needs of the last approved command: q (9,) m, q dot (9,) m/s or
-    None, stamp s."""
+    None, stamp s, arrival (monotonic s)."""
 
     positions_m: np.ndarray
     rates_mps: np.ndarray | None
     stamp_s: float
-    arrival_s: float = float('-inf')     # monotonic time it arrived
+    arrival_s: float = float('-inf')
 
 
-def _limits(manipulator: Manipulator) -> tuple[np.ndarray, np.ndarray]:
-    m = manipulator.cable_count
-    speed = np.append(np.full(m, manipulator.cable_speed_max_mps),
-                      manipulator.stroke_speed_max_mps)
-    accel = np.append(np.full(m, manipulator.cable_accel_max_mps2),
-                      manipulator.stroke_accel_max_mps2)
-    return speed, accel
+class RateLimits:
+    """The limits of one manipulator, per actuator (winch_1..winch_m, prismatic)."""
 
+    def __init__(self, manipulator: Manipulator):
+        m = manipulator.cable_count
+        self.names = [f'winch_{i + 1}' for i in range(m)] + ['prismatic']
+        self.speed_mps = np.append(np.full(m, manipulator.cable_speed_max_mps),
+                                   manipulator.stroke_speed_max_mps)
+        self.accel_mps2 = np.append(np.full(m, manipulator.cable_accel_max_mps2),
+                                    manipulator.stroke_accel_max_mps2)
+        self._inverse_speed = 1.0 / self.speed_mps
+        self._inverse_accel = 1.0 / self.accel_mps2
 
-def _names(manipulator: Manipulator) -> list[str]:
-    return [f'winch_{i + 1}' for i in range(manipulator.cable_count)] + ['prismatic']
+    def violation(self, positions_m, rates_mps, stamp_s: float, last: ApprovedMotion | None,
+                  stream_timeout_s: float, arrival_s: float = float('inf')) -> dict | None:
+        """The veto reason (criterion 'rate_limit', message, figures) of a command with
+        actuator positions (9,) m, rates (9,) m/s or None, stamp (s), arrival (monotonic s);
+        None if within every limit."""
+        names = self.names
 
+        def reason(message, **figures):
+            return {'criterion': CRITERION, 'message': message, 'figures': figures}
 
-def _worst(values: np.ndarray, limits: np.ndarray) -> int:
-    return int(np.argmax(np.abs(values) / limits))
-
-
-def rate_violation(manipulator: Manipulator, positions_m, rates_mps, stamp_s: float,
-                   last: ApprovedMotion | None, stream_timeout_s: float,
-                   arrival_s: float = float('inf')) -> dict | None:
-    """The veto reason (criterion 'rate_limit', message, figures) of a command with actuator
-    positions (9,) m, rates (9,) m/s or None, stamp (s), arrival (monotonic s); None if within
-    every limit."""
-    speed, accel = _limits(manipulator)
-    names = _names(manipulator)
-
-    def reason(message, **figures):
-        return {'criterion': CRITERION, 'message': message, 'figures': figures}
-
-    if rates_mps is not None:
-        rates = np.asarray(rates_mps, dtype=float)
-        if not np.all(np.isfinite(rates)):
-            return reason('rate limit: commanded actuator rates are not finite')
-        k = _worst(rates, speed)
-        if abs(rates[k]) > speed[k]:
-            return reason(f'rate limit: {names[k]} commanded at {abs(rates[k]):.6g} m/s > '
-                          f'{speed[k]:.6g} m/s', actuator=names[k], speed_mps=float(rates[k]),
-                          limit_mps=float(speed[k]), source='commanded rate')
-    if last is None or arrival_s - last.arrival_s > stream_timeout_s:
-        return None      # a new stream
-    dt = stamp_s - last.stamp_s
-    if not dt > 0:
-        return reason(f'rate limit: stamp {stamp_s:.9f} s is not after the last approved '
-                      f'command ({last.stamp_s:.9f} s): a duplicate or reordered command',
-                      dt_s=float(dt), source='stamp order')
-    if dt > stream_timeout_s:
+        if rates_mps is not None:
+            ratio = np.abs(rates_mps) * self._inverse_speed
+            k = int(np.argmax(ratio))
+            if not ratio[k] <= 1.0:           # NaN and inf are not within the limit either
+                if not np.all(np.isfinite(rates_mps)):
+                    return reason('rate limit: commanded actuator rates are not finite')
+                return reason(f'rate limit: {names[k]} commanded at {abs(rates_mps[k]):.6g} '
+                              f'm/s > {self.speed_mps[k]:.6g} m/s', actuator=names[k],
+                              speed_mps=float(rates_mps[k]),
+                              limit_mps=float(self.speed_mps[k]), source='commanded rate')
+        if last is None or arrival_s - last.arrival_s > stream_timeout_s:
+            return None      # a new stream
+        dt = stamp_s - last.stamp_s
+        if not dt > 0:
+            return reason(f'rate limit: stamp {stamp_s:.9f} s is not after the last approved '
+                          f'command ({last.stamp_s:.9f} s): a duplicate or reordered command',
+                          dt_s=float(dt), source='stamp order')
+        if dt > stream_timeout_s:
+            return None
+        step = np.abs(np.asarray(positions_m) - last.positions_m)
+        ratio = step * (self._inverse_speed / dt)
+        k = int(np.argmax(ratio))
+        if ratio[k] > 1.0:
+            return reason(f'rate limit: {names[k]} would move at {step[k] / dt:.6g} m/s > '
+                          f'{self.speed_mps[k]:.6g} m/s ({step[k]:.6g} m in {dt:.6g} s since '
+                          'the last approved command)', actuator=names[k],
+                          speed_mps=float(step[k] / dt), limit_mps=float(self.speed_mps[k]),
+                          dt_s=float(dt), source='implied speed')
+        if rates_mps is not None and last.rates_mps is not None:
+            change = np.abs(rates_mps - last.rates_mps)
+            ratio = change * (self._inverse_accel / dt)
+            k = int(np.argmax(ratio))
+            if ratio[k] > 1.0:
+                return reason(f'rate limit: {names[k]} would accelerate at '
+                              f'{change[k] / dt:.6g} m/s^2 > {self.accel_mps2[k]:.6g} m/s^2',
+                              actuator=names[k], acceleration_mps2=float(change[k] / dt),
+                              limit_mps2=float(self.accel_mps2[k]), dt_s=float(dt),
+                              source='implied acceleration')
         return None
-    positions = np.asarray(positions_m, dtype=float)
-    implied = (positions - last.positions_m) / dt
-    k = _worst(implied, speed)
-    if abs(implied[k]) > speed[k]:
-        return reason(f'rate limit: {names[k]} would move at {abs(implied[k]):.6g} m/s > '
-                      f'{speed[k]:.6g} m/s ({abs(positions[k] - last.positions_m[k]):.6g} m in '
-                      f'{dt:.6g} s since the last approved command)', actuator=names[k],
-                      speed_mps=float(implied[k]), limit_mps=float(speed[k]), dt_s=float(dt),
-                      source='implied speed')
-    if rates_mps is not None and last.rates_mps is not None:
-        acceleration = (np.asarray(rates_mps, dtype=float) - last.rates_mps) / dt
-        k = _worst(acceleration, accel)
-        if abs(acceleration[k]) > accel[k]:
-            return reason(f'rate limit: {names[k]} would accelerate at '
-                          f'{abs(acceleration[k]):.6g} m/s^2 > {accel[k]:.6g} m/s^2',
-                          actuator=names[k], acceleration_mps2=float(acceleration[k]),
-                          limit_mps2=float(accel[k]), dt_s=float(dt),
-                          source='implied acceleration')
-    return None

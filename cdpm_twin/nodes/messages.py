@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+import struct
 from typing import Optional, Sequence
 
 import numpy as np
@@ -246,6 +247,10 @@ def parse_pose_joint_state(msg: JointState, frame_id: str) -> PoseCommand:
 
 
 # -- serialised commands: what deserialisation would hide -------------------------------------
+_U32_LE, _U32_BE = struct.Struct('<I'), struct.Struct('>I')
+_I32_LE, _I32_BE = struct.Struct('<i'), struct.Struct('>i')
+
+
 def screen_serialized_command(data: bytes, has_names: bool) -> None:
     """Check a serialised command (CDR bytes of a JointState if `has_names`, else of a
     PoseStamped) for what no check of the deserialised message can see, before it is
@@ -258,45 +263,43 @@ def screen_serialized_command(data: bytes, has_names: bool) -> None:
     Cost: O(1) for an oversize message, else linear in its (bounded) size. Everything else
     (control characters, lengths, names, values) is `parse_pose_joint_state`'s job.
     """
-    data = memoryview(data)
-    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
-        raise MalformedCommand(f'not a CDR-encoded message ({len(data)} bytes)')
-    order = 'little' if data[1] == 1 else 'big'
-    stamp = (int.from_bytes(data[4:8], order, signed=True), int.from_bytes(data[8:12], order))
-    if len(data) > COMMAND_MAX_BYTES:
-        raise MalformedCommand(f'message of {len(data)} bytes (at most {COMMAND_MAX_BYTES}; '
+    data = bytes(data)
+    size = len(data)
+    if size < 12 or data[0] != 0 or data[1] not in (0, 1):
+        raise MalformedCommand(f'not a CDR-encoded message ({size} bytes)')
+    little = data[1] == 1
+    u32 = _U32_LE if little else _U32_BE
+    stamp = ((_I32_LE if little else _I32_BE).unpack_from(data, 4)[0],
+             u32.unpack_from(data, 8)[0])
+    if size > COMMAND_MAX_BYTES:
+        raise MalformedCommand(f'message of {size} bytes (at most {COMMAND_MAX_BYTES}; '
                                'a 7-DOF command needs about 300)', stamp)
-    pos = 12
 
-    def u32() -> int:
-        nonlocal pos
-        pos += -(pos - 4) % 4                        # CDR alignment, from after the header
-        if pos + 4 > len(data):
+    def length(at: int) -> tuple[int, int]:
+        at += -(at - 4) % 4                          # CDR alignment, from after the header
+        if at + 4 > size:
             raise MalformedCommand('message ends inside a length field', stamp)
-        value = int.from_bytes(data[pos:pos + 4], order)
-        pos += 4
-        return value
+        return u32.unpack_from(data, at)[0], at + 4
 
-    def string(field: str) -> None:
-        nonlocal pos
-        size = u32()                                 # bytes, the terminating NUL included
-        if size < 1 or pos + size > len(data) or data[pos + size - 1] != 0:
+    def string(at: int, field: str) -> int:
+        count, at = length(at)                       # bytes, the terminating NUL included
+        end = at + count
+        if count < 1 or end > size or data[end - 1] != 0:
             raise MalformedCommand(f'{field} is not a terminated string', stamp)
-        text = bytes(data[pos:pos + size - 1])
-        pos += size
-        if b'\0' in text:
-            shown = client_text(text.decode('utf-8', errors='replace'))
+        if data.find(b'\0', at, end - 1) >= 0:
+            shown = client_text(data[at:end - 1].decode('utf-8', errors='replace'))
             raise MalformedCommand(f'{field} {shown} contains a NUL byte (only printable '
                                    'characters are allowed)', stamp)
+        return end
 
-    string('header.frame_id')
+    pos = string(12, 'header.frame_id')
     if has_names:
-        count = u32()
+        count, pos = length(pos)
         if count > COMMAND_MAX_ENTRIES:
             raise MalformedCommand(f'name has {count} entries (at most {COMMAND_MAX_ENTRIES}; '
                                    'a 7-DOF command has 7)', stamp)
         for k in range(count):
-            string(f'name {k + 1}')
+            pos = string(pos, f'name {k + 1}')
 
 
 def screen_joint_state(data: bytes) -> None:

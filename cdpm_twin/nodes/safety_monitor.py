@@ -42,7 +42,6 @@ Run:
 from __future__ import annotations
 
 import collections
-import ctypes
 import errno
 import json
 import math
@@ -73,7 +72,7 @@ from ..model.collision import collision_model
 from ..model.command_check import CommandChecker, CommandVerdict
 from ..model.measured_state import MeasuredState
 from ..model.pose import POSE_NAMES
-from ..model.rate_limits import ApprovedMotion, rate_violation
+from ..model.rate_limits import ApprovedMotion, RateLimits
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
@@ -280,60 +279,42 @@ def read_state_file(path: str, manipulator_name: str) -> tuple[np.ndarray, str]:
     return np.array(pose, dtype=float), str(state.get('stamp', ''))
 
 
-class AtomicStateWriter:
-    """Replaces a small file atomically: a reader (or a restarted monitor) finds the old or the
-    new content, never a mix or nothing, whenever the writer is killed. No fsync (a SIGKILL
-    loses nothing written; a power loss may: then the file is invalid or old).
+class StateRecordWriter:
+    """Keeps one small record (the last approved pose) in a file, replaced in place with one
+    write per approval: a reader (or a restarted monitor) finds the old or the new record,
+    never a mix, whenever the writer is killed.
 
-    The new content goes to '<path>.tmp', which then takes the place of `path`. On Linux the two
-    names are swapped with renameat2(RENAME_EXCHANGE) and the old content unlinked: on ext4,
-    os.replace over an existing file starts the write-back of the new file (auto_da_alloc),
-    which costs 0.2-0.4 ms per command here, the exchange ~20 us. Where the exchange is not
-    available (another OS or file system), os.replace.
+    The file stays open, and each record is written whole with one pwrite at offset 0,
+    padded to RECORD_BYTES (one page): a SIGKILL takes effect only when the write has
+    returned, so the page holds the old or the new record. ~4 us, against ~70 us for a
+    temporary file renamed over the old one. No fsync: a power loss may leave an old or a torn
+    record; a torn one is invalid JSON, and the monitor then does not know the start pose
+    (fail safe: every command vetoed until the measured state or commissioning gives it).
     """
 
-    _RENAME_EXCHANGE = 2
-    _AT_FDCWD = -100
+    RECORD_BYTES = 4096
 
     def __init__(self, path: str):
         self.path = path
-        self.tmp_path = path + '.tmp'
-        self._path_b = os.fsencode(path)
-        self._tmp_b = os.fsencode(self.tmp_path)
-        try:
-            self._renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
-        except (AttributeError, OSError):
-            self._renameat2 = None
-        self._remove_tmp()        # a leftover of a writer killed mid-write
-
-    def _remove_tmp(self) -> None:
-        try:
-            os.unlink(self.tmp_path)
-        except FileNotFoundError:
-            pass
+        self._fd = None
+        self._trimmed = False
 
     def write(self, data: bytes) -> None:
-        fd = os.open(self.tmp_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        try:
-            view = memoryview(data)
-            while view:
-                view = view[os.write(fd, view):]
-        finally:
-            os.close(fd)
-        if self._renameat2 is not None:
-            if self._renameat2(self._AT_FDCWD, self._tmp_b, self._AT_FDCWD, self._path_b,
-                               self._RENAME_EXCHANGE) == 0:
-                try:
-                    os.unlink(self.tmp_path)   # the old content, now under the temporary name
-                except OSError:
-                    pass   # the new content is in place; the next write truncates it
-                return
-            code = ctypes.get_errno()
-            if code in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP, errno.EXDEV):
-                self._renameat2 = None   # not supported here: os.replace from now on
-            elif code != errno.ENOENT:   # ENOENT: no file yet, os.replace creates it
-                raise OSError(code, os.strerror(code), self.path)
-        os.replace(self.tmp_path, self.path)
+        if len(data) >= self.RECORD_BYTES:
+            raise OSError(errno.EFBIG, f'state record of {len(data)} bytes', self.path)
+        if self._fd is None:
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
+        record = data + b' ' * (self.RECORD_BYTES - 1 - len(data)) + b'\n'
+        if os.pwrite(self._fd, record, 0) != len(record):
+            raise OSError(errno.EIO, 'short write of the state record', self.path)
+        if not self._trimmed:      # a longer file of another format: its tail goes, once
+            os.ftruncate(self._fd, self.RECORD_BYTES)
+            self._trimmed = True
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
 
 class SafetyMonitor(Node):
@@ -358,13 +339,14 @@ class SafetyMonitor(Node):
         except OSError as error:
             self.get_logger().error(f'state file {self._state_file}: its folder cannot be '
                                     f'made ({error.strerror}): every approval will be vetoed')
-        self._state_writer = AtomicStateWriter(self._state_file)
+        self._state_writer = StateRecordWriter(self._state_file)
         self._measured = MeasuredState(self._manipulator, self._checker.fast_checker,
                                        self._measured_timeout_s, self._start_pose_tolerance)
         self._measured_pending = None                  # latest unprocessed measurement
         self._last_measured_process = -math.inf
         self._measured_rejected = 0
         self._last_motion: ApprovedMotion | None = None     # for the rate limits
+        self._rate_limits = RateLimits(self._manipulator)
         self._last_approved_msg: JointState | None = None   # what a hold repeats
         self._hold_out = False                              # the last message out is a hold
         self._holds = 0
@@ -606,9 +588,9 @@ class SafetyMonitor(Node):
                 positions = fast.actuator_positions
                 rates = (None if command.pose_rate is None else
                          self._checker.actuator_rates(command.pose, command.pose_rate))
-                violation = rate_violation(self._manipulator, positions, rates,
-                                           command.stamp_s, self._last_motion,
-                                           self._command_timeout_s, now)
+                violation = self._rate_limits.violation(positions, rates, command.stamp_s,
+                                                        self._last_motion,
+                                                        self._command_timeout_s, now)
                 if violation is not None:
                     reasons, safe = [violation], False
             if safe:
