@@ -47,6 +47,8 @@ class RateLimits:
                                     manipulator.stroke_accel_max_mps2)
         self._inverse_speed = 1.0 / self.speed_mps
         self._inverse_accel = 1.0 / self.accel_mps2
+        self._inverse_speed_list = self._inverse_speed.tolist()
+        self._inverse_accel_list = self._inverse_accel.tolist()
 
     def violation(self, positions_m, rates_mps, stamp_s: float, last: ApprovedMotion | None,
                   stream_timeout_s: float, arrival_s: float = float('inf')) -> dict | None:
@@ -58,6 +60,16 @@ class RateLimits:
         def reason(message, **figures):
             return {'criterion': CRITERION, 'message': message, 'figures': figures}
 
+        if last is None or arrival_s - last.arrival_s > stream_timeout_s:
+            last = None      # a new stream: only the commanded rates are judged
+        else:
+            # the common case, in plain floats (9 actuators: numpy's call overhead would
+            # cost more than the arithmetic): within every limit, nothing else to do
+            dt = stamp_s - last.stamp_s
+            if 0.0 < dt <= stream_timeout_s and _within(
+                    positions_m, rates_mps, last, dt, self._inverse_speed_list,
+                    self._inverse_accel_list):
+                return None
         if rates_mps is not None:
             ratio = np.abs(rates_mps) * self._inverse_speed
             k = int(np.argmax(ratio))
@@ -68,8 +80,8 @@ class RateLimits:
                               f'm/s > {self.speed_mps[k]:.6g} m/s', actuator=names[k],
                               speed_mps=float(rates_mps[k]),
                               limit_mps=float(self.speed_mps[k]), source='commanded rate')
-        if last is None or arrival_s - last.arrival_s > stream_timeout_s:
-            return None      # a new stream
+        if last is None:
+            return None
         dt = stamp_s - last.stamp_s
         if not dt > 0:
             return reason(f'rate limit: stamp {stamp_s:.9f} s is not after the last approved '
@@ -97,3 +109,22 @@ class RateLimits:
                               limit_mps2=float(self.accel_mps2[k]), dt_s=float(dt),
                               source='implied acceleration')
         return None
+
+
+def _within(positions_m, rates_mps, last: ApprovedMotion, dt: float, inverse_speed,
+            inverse_accel) -> bool:
+    """True if the commanded rates, the implied speeds and accelerations of a command dt > 0
+    s after `last` are all within the limits (the exact test; False also for NaN)."""
+    inverse_dt = 1.0 / dt
+    rates = None if rates_mps is None else rates_mps.tolist()
+    last_rates = None if last.rates_mps is None else last.rates_mps.tolist()
+    for k, (q, q_last) in enumerate(zip(positions_m.tolist(), last.positions_m.tolist())):
+        if not abs(q - q_last) * inverse_dt * inverse_speed[k] <= 1.0:
+            return False
+        if rates is not None:
+            if not abs(rates[k]) * inverse_speed[k] <= 1.0:
+                return False
+            if last_rates is not None and \
+                    not abs(rates[k] - last_rates[k]) * inverse_dt * inverse_accel[k] <= 1.0:
+                return False
+    return True

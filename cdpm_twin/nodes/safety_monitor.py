@@ -340,6 +340,7 @@ class SafetyMonitor(Node):
             self.get_logger().error(f'state file {self._state_file}: its folder cannot be '
                                     f'made ({error.strerror}): every approval will be vetoed')
         self._state_writer = StateRecordWriter(self._state_file)
+        self._state_prefix: str | None = None
         self._measured = MeasuredState(self._manipulator, self._checker.fast_checker,
                                        self._measured_timeout_s, self._start_pose_tolerance)
         self._measured_pending = None                  # latest unprocessed measurement
@@ -357,6 +358,9 @@ class SafetyMonitor(Node):
         self._last_gate_time = -math.inf
         self._approved_gid = ''
         self._checked_stamps = RecentSet(CHECKED_STAMPS_KEPT)   # stamps that got a verdict
+        self._verdict_key_values: dict = {}
+        self._verdict_msg = DiagnosticStatus(name=VERDICT_NAME,
+                                             hardware_id=self._manipulator.name)
         self._foreign_matches = 0                      # other writers ever on approved_setpoints
         self._last_foreign_time = -math.inf
         self._state_writes = 0
@@ -396,6 +400,7 @@ class SafetyMonitor(Node):
                                                      STREAM_QOS)
         self._positions_pub = self.create_publisher(Float64MultiArray, 'approved_positions',
                                                     STREAM_QOS)
+        self._driver_subscribers = (0, 0)      # matched subscriptions, refreshed by the timer
         self._approved_gid = self._own_publisher_gid()
         self._publisher_watch = PublisherWatch(self, APPROVED_TOPIC)
         # the robot's measured state (as a ros2_control joint_state_broadcaster publishes it)
@@ -510,14 +515,18 @@ class SafetyMonitor(Node):
                     f'until a measured state arrives on {MEASURED_TOPIC} or the monitor is '
                     'commissioned with initial_pose (msg_docs/safety_monitor.md)')
 
-    def _write_state(self, command) -> None:
+    def _write_state(self, command, stamp: str) -> None:
         """Keep the pose about to be approved in the state file (before it is published)."""
         start = time.perf_counter()
-        try:
-            self._state_writer.write(json.dumps(
+        if self._state_prefix is None:    # the constant part, JSON-escaped once
+            self._state_prefix = json.dumps(
                 {'format': STATE_FORMAT, 'manipulator': self._manipulator.name,
-                 'frame_id': self._frame_id, 'stamp': stamp_text(command.stamp),
-                 'pose': [float(v) for v in command.pose]}).encode())
+                 'frame_id': self._frame_id})[:-1] + ', "stamp": "'
+        # repr of a finite float is valid JSON and round-trips exactly (approvals are finite)
+        record = (f'{self._state_prefix}{stamp}", "pose": ['
+                  + ', '.join(map(repr, command.pose.tolist())) + ']}')
+        try:
+            self._state_writer.write(record.encode())
         except OSError as error:
             raise StateWriteError(f'state file {self._state_file} not written '
                                   f'({error.strerror or error}): not approved') from None
@@ -603,7 +612,7 @@ class SafetyMonitor(Node):
                 approved = setpoint_message(stamp_msg, self._frame_id, positions, rates,
                                             efforts)
                 # before the approval is published: a restarted monitor knows it
-                self._write_state(command)
+                self._write_state(command, stamp)
         except _NotReady:
             pass
         except Exception as error:  # noqa: BLE001 - any failure of the check is a veto
@@ -740,8 +749,10 @@ class SafetyMonitor(Node):
 
     def _publish_driver_outputs(self, setpoints: JointState) -> None:
         """approved_trajectory (one point: positions, velocities, time_from_start) and
-        approved_positions (the nine positions), each only while some node subscribes."""
-        if self._trajectory_pub.get_subscription_count():
+        approved_positions (the nine positions), each only while some node subscribes (the
+        counts are looked up by the timer, every GATE_STATE_PERIOD_S: two C calls fewer per
+        command; a subscriber that just joined misses at most that much)."""
+        if self._driver_subscribers[0]:
             point = JointTrajectoryPoint(positions=list(setpoints.position),
                                          velocities=list(setpoints.velocity))
             seconds = self._time_from_start_s
@@ -752,7 +763,7 @@ class SafetyMonitor(Node):
             # in the past by the time it arrives, and the controller would skip the point)
             trajectory.header.frame_id = setpoints.header.frame_id
             self._trajectory_pub.publish(trajectory)
-        if self._positions_pub.get_subscription_count():
+        if self._driver_subscribers[1]:
             self._positions_pub.publish(Float64MultiArray(data=list(setpoints.position)))
 
     def _gate_state(self, now: float) -> tuple[str, str]:
@@ -829,10 +840,20 @@ class SafetyMonitor(Node):
     def _publish_verdict(self, level, message: str, values: dict) -> None:
         self._sequence += 1
         self._last_verdict = message.split(':')[0]
-        values = {'sequence': self._sequence, **values}
-        self._verdict_pub.publish(DiagnosticStatus(
-            level=level, name=VERDICT_NAME, message=message,
-            hardware_id=self._manipulator.name, values=key_values(values)))
+        # one message and one KeyValue per key, reused (publish serialises at once): a
+        # KeyValue costs ~2.4 us to make, a verdict has 10-30 of them, 1000 verdicts a second
+        cache = self._verdict_key_values
+        items = []
+        for key, value in (('sequence', self._sequence), *values.items()):
+            kv = cache.get(key)
+            if kv is None:
+                kv = cache[key] = KeyValue(key=str(key))
+            kv.value = value if isinstance(value, str) else (
+                repr(value) if isinstance(value, float) else str(value))
+            items.append(kv)
+        msg = self._verdict_msg
+        msg.level, msg.message, msg.values = level, message, items
+        self._verdict_pub.publish(msg)
 
     def _publish_clearances(self, stamp, report: CommandVerdict) -> None:
         if self._clearances_pub.get_subscription_count() == 0:
@@ -868,6 +889,8 @@ class SafetyMonitor(Node):
 
     # -- diagnostics ---------------------------------------------------------------------------
     def _on_timer(self) -> None:
+        self._driver_subscribers = (self._trajectory_pub.get_subscription_count(),
+                                    self._positions_pub.get_subscription_count())
         self._watch_publishers()
         self._process_measured()
         self._publish_gate_state(only_on_change=True)
@@ -1066,7 +1089,7 @@ class SafetyMonitor(Node):
         age = None if self._last_check_time is None else now - self._last_check_time
         stale = age is None or age > self._command_timeout_s
         return (checked, stale, self._last_verdict, tuple(self._other_publishers),
-                self._kernels.state, self._gate_state(now)[0])
+                self._kernels.state)
 
     def _publish_diagnostics(self, only_on_change: bool = False) -> None:
         now = time.monotonic()
