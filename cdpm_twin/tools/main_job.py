@@ -280,10 +280,28 @@ def wait_until(predicate, timeout_s: float) -> bool:
 
 
 def home(publisher, listener: Listener, pose, manipulator) -> bool:
+    """Move the robot to `pose` through the gate as an operator would: first to its
+    orientation and position at the stroke it has now, then to its stroke (a straight line
+    that changes the stroke while the platform is tilted can pass through a collision: the
+    end of trajectory c to the start of d does, and the gate refuses it)."""
+    from ..nodes.messages import actuator_names
+    with listener.lock:
+        measured = listener.measured_positions
+    steps = [list(pose)]
+    if measured is not None:
+        names, values = measured
+        stroke = values[names.index(actuator_names(manipulator.cable_count)[-1])]
+        if abs(stroke - pose[6]) > HOMING_TOLERANCE_M:
+            steps.insert(0, list(pose[:6]) + [stroke])
+    return all(move_to(publisher, listener, step, manipulator) for step in steps)
+
+
+def move_to(publisher, listener: Listener, pose, manipulator) -> bool:
     """Command `pose` through the gate (one pose_command) and wait until the simulated robot
     measures its inverse kinematics to HOMING_TOLERANCE_M; False (and a line) otherwise."""
     from ..model.kinematics import inverse_kinematics
     from ..nodes.messages import pose_joint_state
+    time.sleep(0.6)      # a new stream each: no implied speed from the move before
     now = time.time_ns()
     stamp = (now // 1_000_000_000, now % 1_000_000_000)
     publisher.publish(pose_joint_state(pose, stamp))
