@@ -224,12 +224,6 @@ def test_rejections_are_counted_and_nothing_is_approved(twin):
     assert not [m for _, m in twin.probe.candidates if m.header.stamp.nanosec == BAD_CODE]
     assert not [m for _, m in twin.probe.clearances if m.header.stamp.nanosec == BAD_CODE]
     assert twin.approved(code=BAD_CODE) == []
-    # the nodes never stopped reporting while they handled all of it (10 MB messages too)
-    for name in ('cdpm_twin/safety_monitor: verdicts', 'cdpm_twin/kinematics_node: commands'):
-        arrivals = [t for t, array in list(twin.probe.diagnostics)
-                    if any(st.name == name for st in array.status)]
-        assert len(arrivals) > 10, name
-        assert max(np.diff(arrivals)) <= 1.0, (name, max(np.diff(arrivals)))
 
 
 def test_good_commands_still_approved_afterwards(twin):

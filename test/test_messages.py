@@ -360,3 +360,15 @@ def test_serialised_screen_bounds_and_passes_good_commands():
     messages_module.screen_serialized_command(cdr(most), True)
     for broken in (b'', b'\x00\x01\x00\x00', good[:14], b'\x07\x07' + good[2:]):
         assert screen_reason(broken).reason
+
+
+def test_serialized_stamp_reads_the_header_of_truncated_bytes():
+    """A command whose CDR is cut short still gets its rejection verdict under its own stamp
+    (the stamp is read from the bytes; the rest may be garbage)."""
+    from cdpm_twin.bag_io.cdr import serialize
+    from cdpm_twin.nodes.messages import pose_joint_state, serialized_stamp
+    data = serialize(pose_joint_state([5, 5, 4.5, 0, 0, 0, 3], (1234, 567)))
+    assert serialized_stamp(data[:-20]) == (1234, 567)
+    assert serialized_stamp(data[:12]) == (1234, 567)
+    assert serialized_stamp(data[:11]) is None
+    assert serialized_stamp(b'\x07' + data[1:]) is None

@@ -206,7 +206,7 @@ class DrainingSubscription:
         if self._screen is None:
             self._handler(msg)
             return
-        from .messages import MalformedCommand
+        from .messages import MalformedCommand, serialized_stamp
         try:
             self._screen(msg)
         except MalformedCommand as error:
@@ -217,7 +217,7 @@ class DrainingSubscription:
         except Exception as error:  # noqa: BLE001 - rclpy raises RMWError for bad CDR
             self._on_screened(MalformedCommand(
                 f'does not deserialise as {self.subscription.msg_type.__name__} '
-                f'({type(error).__name__})'))
+                f'({type(error).__name__})', serialized_stamp(msg)))
             return
         self._handler(msg)
 

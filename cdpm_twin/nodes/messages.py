@@ -302,6 +302,16 @@ def screen_serialized_command(data: bytes, has_names: bool) -> None:
             pos = string(pos, f'name {k + 1}')
 
 
+def serialized_stamp(data: bytes) -> Optional[tuple[int, int]]:
+    """The header stamp (sec, nanosec) of a CDR-encoded message with a std_msgs/Header first
+    (as JointState and PoseStamped have), or None if the bytes are too short for one."""
+    if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
+        return None
+    little = data[1] == 1
+    return ((_I32_LE if little else _I32_BE).unpack_from(data, 4)[0],
+            (_U32_LE if little else _U32_BE).unpack_from(data, 8)[0])
+
+
 def screen_joint_state(data: bytes) -> None:
     """`screen_serialized_command` of a JointState (DrainingSubscription's `screen`)."""
     screen_serialized_command(data, True)
