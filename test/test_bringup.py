@@ -81,10 +81,18 @@ def approves(probe: Probe, stamp) -> bool:
     """The gate answers: a command sent now gets its verdict (approved, from WARMUP_POSE)."""
     from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
     from live_helpers import verdict_values
-    probe.pose_pub.publish(pose_joint_state(WARMUP_POSE, stamp))
-    verdict = probe.wait_verdict(stamp_text(stamp), 10.0)
-    assert verdict.message == 'approved', (verdict.message, verdict_values(verdict))
-    return True
+    # sent again (later stamps) until one gets through: a command published before the
+    # kinematics node and the monitor are matched all the way is lost (volatile)
+    for attempt in range(20):
+        sent = (stamp[0], stamp[1] + 1000 * attempt)
+        probe.pose_pub.publish(pose_joint_state(WARMUP_POSE, sent))
+        try:
+            verdict = probe.wait_verdict(stamp_text(sent), 1.0)
+        except TimeoutError:
+            continue
+        assert verdict.message == 'approved', (verdict.message, verdict_values(verdict))
+        return True
+    raise AssertionError(f'no verdict for a command stamped {stamp} in 20 tries')
 
 
 @pytest.mark.ros
