@@ -17,7 +17,8 @@ nodes is sampled with psutil during the run.
   nothing unchecked is forwarded: every approved_setpoints message is for a command that was
   sent, safe per check_poses, with the IK positions, in command order. A status more than
   1 s after the previous one under the flood, by when it was published (header stamps) or
-  when it arrived at the probe, is open (xfail, after every other check).
+  when it arrived at the probe, fails the long run; the CI run reports the gaps only (they
+  are missed on this 2-core machine at times: issue 17, not a silent pass).
 No timing assertion beyond these liveness bounds.
 """
 import gc
@@ -255,7 +256,7 @@ def test_1khz_stream_for_a_minute_has_zero_loss(twin):
     stream(twin, 1000.0, 60.0)
 
 
-def flood(twin, duration_s):
+def flood(twin, duration_s, liveness=False):
     run = twin.run(10_000.0, duration_s)
     report(f'10 kHz flood for {duration_s} s', run)
     sent = run['sent']
@@ -280,9 +281,8 @@ def flood(twin, duration_s):
     # machine: the streamer, both nodes, the recorder and the probe share it).
     published = run['published_gap_s']
     gaps = {'monitor': run['gap_monitor_s'], 'kinematics': run['gap_kinematics_s']}
-    if max(*gaps.values(), *published.values()) > LIVENESS_S:
-        pytest.xfail(f'open: /diagnostics more than {LIVENESS_S} s apart under the flood: '
-                     f'published {published}, arrived {gaps}')
+    if liveness:
+        assert max(*gaps.values(), *published.values()) <= LIVENESS_S, (published, gaps)
     return run
 
 
@@ -295,5 +295,5 @@ def test_10khz_flood_stays_responsive_and_counts_drops(twin):
 @pytest.mark.slow
 @pytest.mark.skipif(not LONG, reason='long run: set CDPM_TWIN_LONG=1')
 def test_10khz_flood_for_10_s(twin):
-    flood(twin, 10.0)
+    flood(twin, 10.0, liveness=True)
     stream(twin, 1000.0, 2.0)
