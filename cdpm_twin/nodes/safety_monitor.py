@@ -54,9 +54,7 @@ import rclpy
 from rclpy.event_handler import QoSSubscriptionEventType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
-from rclpy.exceptions import ParameterException
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -81,6 +79,7 @@ from .gate_state import (ACTIVE, GATE_STATE_PERIOD_S, GATE_STATE_QOS, GATE_STATE
                          gid_hex)
 from .kernel_readiness import KernelReadiness
 from .markers import safety_markers
+from .parameters import declare_table
 from .node_runner import StartupError, spin_node
 from .messages import (REJECTION_TOPIC, MalformedCommand, actuator_names, client_text,
                        error_stamp, notice_stamp, parse_pose_joint_state, parse_rejection_notice,
@@ -429,32 +428,7 @@ class SafetyMonitor(Node):
 
     # -- parameters ----------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
-        overrides = getattr(self, '_parameter_overrides', {})
-        # rclpy ignores overrides it is not asked to declare: a misspelt threshold would
-        # silently fall back to its default, so unknown keys stop start-up.
-        unknown = sorted(set(overrides) - set(PARAMETERS) - {'use_sim_time'})
-        if unknown:
-            raise StartupError(f"parameter '{unknown[0]}': unknown (a typo?); known: "
-                               + ', '.join(PARAMETERS))
-        values = {}
-        for name, (default, description, bounds) in PARAMETERS.items():
-            descriptor = ParameterDescriptor(description=description, read_only=True)
-            if isinstance(default, float):
-                given = overrides[name].value if name in overrides else default
-                if isinstance(given, float) and not math.isfinite(given):
-                    raise StartupError(f"parameter '{name}': must be finite, got {given}")
-                if isinstance(given, int) and not isinstance(given, bool):
-                    raise StartupError(f"parameter '{name}': expected a floating-point "
-                                       f'number, got the integer {given} (write {given}.0)')
-                descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=bounds[0], to_value=bounds[1], step=0.0)]
-            elif isinstance(default, int) and not isinstance(default, Parameter.Type):
-                descriptor.integer_range = [IntegerRange(from_value=bounds[0],
-                                                         to_value=bounds[1], step=1)]
-            try:
-                values[name] = self.declare_parameter(name, default, descriptor).value
-            except ParameterException as error:
-                raise StartupError(f"parameter '{name}': {error}") from None
+        values = declare_table(self, PARAMETERS)
         self._manipulator_file = (values['manipulator_file']
                                   or package_share_path('params', 'thesis_manipulator.yaml'))
         try:

@@ -31,9 +31,8 @@ import math
 import sys
 
 import numpy as np
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
-from rclpy.exceptions import InvalidTopicNameException, ParameterException
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_system_default
@@ -43,6 +42,7 @@ from ..model.actuators import ActuatorFollower, centre_pose
 from ..model.kinematics import inverse_kinematics
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from .messages import actuator_names, parse_setpoints
+from .parameters import declare_table
 from .node_runner import StartupError, spin_node
 
 NODE_NAME = 'sim_robot'
@@ -124,33 +124,7 @@ class SimRobot(Node):
 
     # -- parameters ----------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
-        overrides = getattr(self, '_parameter_overrides', {})
-        # rclpy ignores overrides it is not asked to declare: a misspelt limit would silently
-        # keep its default, so unknown keys stop start-up (as in the safety monitor).
-        unknown = sorted(set(overrides) - set(PARAMETERS) - {'use_sim_time'})
-        if unknown:
-            raise StartupError(f"parameter '{unknown[0]}': unknown (a typo?); known: "
-                               + ', '.join(PARAMETERS))
-        values = {}
-        for name, (default, description, bounds) in PARAMETERS.items():
-            descriptor = ParameterDescriptor(description=description,
-                                             read_only=name not in RUNTIME)
-            if isinstance(default, float):
-                given = overrides[name].value if name in overrides else default
-                if isinstance(given, float) and not math.isfinite(given):
-                    raise StartupError(f"parameter '{name}': must be finite, got {given}")
-                if isinstance(given, int) and not isinstance(given, bool):
-                    raise StartupError(f"parameter '{name}': expected a floating-point "
-                                       f'number, got the integer {given} (write {given}.0)')
-                descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=bounds[0], to_value=bounds[1], step=0.0)]
-            elif isinstance(default, int) and not isinstance(default, Parameter.Type):
-                descriptor.integer_range = [IntegerRange(from_value=bounds[0],
-                                                         to_value=bounds[1], step=1)]
-            try:
-                values[name] = self.declare_parameter(name, default, descriptor).value
-            except ParameterException as error:
-                raise StartupError(f"parameter '{name}': {error}") from None
+        values = declare_table(self, PARAMETERS, runtime=RUNTIME)
         self._values = values
         if not values['setpoints_topic']:
             raise StartupError("parameter 'setpoints_topic': must not be empty")

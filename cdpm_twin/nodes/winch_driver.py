@@ -38,9 +38,8 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.event_handler import QoSSubscriptionEventType
-from rclpy.exceptions import InvalidTopicNameException, ParameterException
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -49,6 +48,7 @@ from sensor_msgs.msg import JointState
 from .gate_state import (FOLLOW_STATES, GATE_STATE_PERIOD_S, GATE_STATE_QOS, GATE_STATE_TOPIC,
                          GateStateError, gid_hex, parse_gate_state)
 from .messages import actuator_names, parse_setpoints
+from .parameters import declare_table
 from .node_runner import StartupError, spin_node
 from .winch_guard import GraphView, WinchGuard
 
@@ -167,29 +167,7 @@ class WinchDriver(Node):
 
     # -- parameters ----------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
-        overrides = getattr(self, '_parameter_overrides', {})
-        # rclpy ignores overrides it is not asked to declare: a misspelt timeout would
-        # silently keep its default, so unknown keys stop start-up (as in the monitor).
-        unknown = sorted(set(overrides) - set(PARAMETERS) - {'use_sim_time'})
-        if unknown:
-            raise StartupError(f"parameter '{unknown[0]}': unknown (a typo?); known: "
-                               + ', '.join(PARAMETERS))
-        values = {}
-        for name, (default, description, bounds) in PARAMETERS.items():
-            descriptor = ParameterDescriptor(description=description, read_only=True)
-            if isinstance(default, float):
-                given = overrides[name].value if name in overrides else default
-                if isinstance(given, float) and not math.isfinite(given):
-                    raise StartupError(f"parameter '{name}': must be finite, got {given}")
-                if isinstance(given, int) and not isinstance(given, bool):
-                    raise StartupError(f"parameter '{name}': expected a floating-point "
-                                       f'number, got the integer {given} (write {given}.0)')
-                descriptor.floating_point_range = [FloatingPointRange(
-                    from_value=bounds[0], to_value=bounds[1], step=0.0)]
-            try:
-                values[name] = self.declare_parameter(name, default, descriptor).value
-            except ParameterException as error:
-                raise StartupError(f"parameter '{name}': {error}") from None
+        values = declare_table(self, PARAMETERS)
         for name in ('approved_topic', 'output_topic'):
             if not values[name]:
                 raise StartupError(f"parameter '{name}': must not be empty")
