@@ -107,6 +107,8 @@ class DrainingSubscription:
         self._queue = collections.deque(maxlen=int(keep_newest))
         self._paused = False                    # budget used up: the timer resumes (_work)
         self._screen, self._on_screened = screen, on_screened
+        self.screened_out = 0                   # handed to on_screened instead of handler
+        self.screened_work_max_s = 0.0          # the most CPU one of those took [s] (below)
         self._context = node.context
         self.subscription = node.create_subscription(msg_type, topic, self._on_message, qos,
                                                      raw=screen is not None)
@@ -207,17 +209,22 @@ class DrainingSubscription:
             self._handler(msg)
             return
         from .messages import MalformedCommand, serialized_stamp
+        start = time.thread_time()     # CPU of this thread: work, not time preempted
         try:
             self._screen(msg)
+            try:
+                msg = deserialize_message(msg, self.subscription.msg_type)
+            except Exception as error:  # noqa: BLE001 - rclpy raises RMWError for bad CDR
+                raise MalformedCommand(
+                    f'does not deserialise as {self.subscription.msg_type.__name__} '
+                    f'({type(error).__name__})', serialized_stamp(msg)) from None
         except MalformedCommand as error:
             self._on_screened(error)
-            return
-        try:
-            msg = deserialize_message(msg, self.subscription.msg_type)
-        except Exception as error:  # noqa: BLE001 - rclpy raises RMWError for bad CDR
-            self._on_screened(MalformedCommand(
-                f'does not deserialise as {self.subscription.msg_type.__name__} '
-                f'({type(error).__name__})', serialized_stamp(msg)))
+            # what a bad message costs the node beyond its take (the fail-safe issue's bound
+            # is 10 ms; test_bad_input_budget.py)
+            self.screened_out += 1
+            self.screened_work_max_s = max(self.screened_work_max_s,
+                                           time.thread_time() - start)
             return
         self._handler(msg)
 

@@ -296,6 +296,9 @@ class KinematicsNode(Node):
         values = {'received': sum(c.received - c.waiting - c.overload for c in self._commands),
                   'dropped_overload': sum(c.overload + c.lost for c in self._commands),
                   'lost_in_dds': sum(c.lost for c in self._commands),
+                  'screened_out': sum(c.screened_out for c in self._commands),
+                  'screened_work_max_ms': 1e3 * max(c.screened_work_max_s
+                                                    for c in self._commands),
                   'forwarded': self._forwarded,
                   'dropped': sum(self._dropped.values()),
                   'dropped_pose_command': self._dropped['pose_command'],

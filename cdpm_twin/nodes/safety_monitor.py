@@ -967,6 +967,8 @@ class SafetyMonitor(Node):
              'received': self._pose_sub.received,
              'unchecked_overload': self._pose_sub.overload + self._pose_sub.lost,
              'lost_in_dds': self._pose_sub.lost,
+             'screened_out': self._pose_sub.screened_out,
+             'screened_work_max_ms': 1e3 * self._pose_sub.screened_work_max_s,
              'clearances_not_subscribed': self._counts['clearances_not_subscribed'],
              'markers_not_subscribed': self._counts['markers_not_subscribed']}))
         checks = self._counts['approved'] + self._counts['vetoed']
