@@ -46,7 +46,10 @@ DOMAIN_ID = module_domain(2)
 PARAMS = os.path.join(REPO_ROOT, 'params')
 MANIP = thesis_manipulator()
 CODE = 301
-STREAM_S = 20.0   # long enough for every restart below, including the bag recorder's
+# At most this long: the test stops the stream once the restarted bag recorder records (three
+# restarts take 10-30 s on a loaded 2-core machine; a fixed 20 s stream once ended before the
+# last restart was through)
+STREAM_S = 120.0
 
 
 def tunnelling_pose(start):
@@ -226,9 +229,19 @@ def test_kill_each_node_under_a_1khz_stream(suite):
         recovered = recover_bag(s.bags[-1])
         figures['recovered_messages'] = recovered.messages_per_topic
         assert recovered.messages_per_topic.get('/approved_setpoints', 0) > 100
+        t_recorder = time.monotonic()
         s.start_bag_recorder()
+        time.sleep(1.5)    # the SIGKILLed recorder's endpoints leave the graph (1 s lease)
+
+        def bag_recorder_subscribed():
+            return any(info.node_name == 'recorder' for info in
+                       s.probe.node.get_subscriptions_info_by_topic('/approved_setpoints'))
+        wait_until(bag_recorder_subscribed, 30.0, what='the restarted bag recorder')
+        n_before = len(s.stream_rows())
+        wait_until(lambda: len(s.stream_rows()) > n_before + 500, 40.0,
+                   what='approvals while the restarted recorder records')
+        figures['recorder_restart_s'] = round(time.monotonic() - t_recorder, 2)
         s.assert_alive()
-        streamer.wait(STREAM_S + 60)
     finally:
         stop(streamer)
     time.sleep(1.0)
