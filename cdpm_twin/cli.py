@@ -4,6 +4,7 @@
   cdpm-twin check --pose x y z phi_x phi_y phi_z s23 [--manipulator FILE] [--json]
   cdpm-twin bag recover DIR
   cdpm-twin workspace ...   (see `cdpm-twin workspace --help`)
+  cdpm-twin design STUDY.yaml ...  (see `cdpm-twin design --help`)
   cdpm-twin bench ...       (see `cdpm-twin bench --help`)
 """
 from __future__ import annotations
@@ -125,7 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('directory')
     r.set_defaults(func=cmd_bag)
 
-    for name, module in (('workspace', 'workspace_cli'), ('bench', 'bench')):
+    for name, module in (('workspace', 'workspace_cli'), ('design', 'design_cli'),
+                         ('bench', 'bench')):
         p = sub.add_parser(name, help=f'see cdpm-twin {name} --help', add_help=False)
         p.add_argument('rest', nargs=argparse.REMAINDER)
         p.set_defaults(func=lambda args, module=module: __import__(
@@ -133,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-PASS_THROUGH = {'workspace': 'workspace_cli', 'bench': 'bench'}
+PASS_THROUGH = {'workspace': 'workspace_cli', 'design': 'design_cli', 'bench': 'bench'}
 
 
 def main(argv=None) -> int:

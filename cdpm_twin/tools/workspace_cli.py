@@ -11,15 +11,25 @@ and together (`cdpm_twin.model.workspace`), and states from its own numbers:
 2. the reachable rotation about x at a point ((5, 5, 5) m for the thesis manipulator) as a
    function of s23: the first-collision angle in both directions, by bisection to 1e-6 rad,
    with the step of the thesis's simulations c/d (pi/800 rad) it falls in (section 4.2.2);
-3. the volume ratio adjustable / best fixed stroke of each constant-orientation workspace.
+3. the volume ratio adjustable / best fixed stroke of each constant-orientation workspace;
+4. with --total-orientation SET: the total orientation workspace, the positions where every
+   orientation of SET is safe (per criterion), at each fixed stroke, with one stroke for all
+   orientations, and with a stroke that may differ per orientation.
+
+The sweeps run in chunks on Dask (cdpm_twin.studies): by default on a local cluster of worker
+processes started for the run (--workers, default one per core up to 2), on a running
+cluster with --scheduler tcp://HOST:8786, or in this process with --workers 0. Every count
+is the same either way.
 
 Writes into --out (default out/workspace): workspace.npz (every flag), volumes.csv,
-summary.json, summary.txt and the plots (slices_xz_*.png, slices_xy_*.png, phi_x_range.png,
-volumes.png). A percentage progress line goes to stderr.
+summary.json, summary.txt, total_orientation.json/.csv/.npz (with --total-orientation) and the
+plots (slices_xz_*.png, slices_xy_*.png, phi_x_range.png, volumes.png). A progress bar (and
+the dashboard's address, if the cluster serves one) goes to stderr.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import json
 import math
@@ -32,6 +42,9 @@ import numpy as np
 from ..model.manipulator import load_manipulator, package_share_path
 from ..model.safety import load_thresholds
 from ..model import workspace as ws
+from ..studies import dask_runner
+from ..studies.orientation_sets import parse_orientation_set
+from ..studies.sweep_chunks import DEFAULT_CHUNK_POSES, SweepSpec
 
 # The thesis's simulations c/d sample phi_x at (k - 1) pi / 800, k = 1..101 (doc/design.md §9).
 THESIS_PHI_STEP_RAD = math.pi / 800
@@ -107,7 +120,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--quick', action='store_true', help='coarse grids (tests, CI)')
     p.add_argument('--no-plots', action='store_true')
     p.add_argument('--no-progress', action='store_true', help='no progress line on stderr')
+    add_cluster_arguments(p)
+    p.add_argument('--total-orientation', metavar='SET', default=None,
+                   help='also the total orientation workspace of an orientation set: '
+                        'grid:PHX_MAX,PHY_MAX,PHZ_MAX,COUNT or '
+                        'cone:TILT_MAX,TILT_COUNT,AZIMUTH_COUNT,PHZ_MAX,PHZ_COUNT (rad)')
     return p
+
+
+def add_cluster_arguments(p: argparse.ArgumentParser) -> None:
+    """--scheduler, --workers, --chunk-poses, --kernel (shared with `cdpm-twin design`)."""
+    p.add_argument('--scheduler', metavar='ADDRESS', default=None,
+                   help='run on this Dask cluster, e.g. tcp://host:8786 (default: a local '
+                        'cluster started for the run)')
+    p.add_argument('--workers', type=int, default=None,
+                   help='worker processes of the local cluster (default: one per core, at '
+                        'most 2); 0: no cluster, every chunk in this process')
+    p.add_argument('--chunk-poses', type=int, default=DEFAULT_CHUNK_POSES,
+                   help=f'poses per chunk (default {DEFAULT_CHUNK_POSES})')
+    p.add_argument('--kernel', choices=('per_pose', 'simd'), default='per_pose',
+                   help="compiled check of a chunk (default per_pose; simd compiles for "
+                        'minutes on first use)')
+
+
+@contextlib.contextmanager
+def cluster_from_arguments(args, stream=None):
+    """The Dask client the arguments ask for (None: serial in this process); says where the
+    run goes on stderr."""
+    stream = stream or sys.stderr
+    if args.scheduler is None and args.workers == 0:
+        yield None
+        return
+    if args.workers is not None and args.workers < 0:
+        raise ValueError(f'--workers: must be >= 0, got {args.workers}')
+    with dask_runner.dask_client(args.scheduler, args.workers) as client:
+        workers = len(client.scheduler_info().get('workers', {}))
+        where = args.scheduler or 'a local cluster'
+        link = dask_runner.dashboard_link(client)
+        stream.write(f'dask: {where}, {workers} workers'
+                     + (f', dashboard {link}' if link else '') + '\n')
+        yield client
 
 
 def _setting(args, name: str, default):
@@ -127,8 +179,9 @@ def _fmt(value: float, digits: int = 4) -> str:
     return f'{value:.{digits}f}' if math.isfinite(value) else str(value)
 
 
-def analyse(manipulator, thresholds, args, progress=None) -> dict:
-    """Run every part of the analysis; returns everything needed for the outputs."""
+def analyse(manipulator, thresholds, args, progress=None, client=None) -> dict:
+    """Run every part of the analysis; returns everything needed for the outputs. The sweeps
+    run on `client`'s Dask cluster (None: in this process)."""
     resolution = _setting(args, 'resolution', 0.25)
     n_strokes = _setting(args, 'strokes', 9)
     n_phi = _setting(args, 'phi_strokes', 21)
@@ -143,8 +196,14 @@ def analyse(manipulator, thresholds, args, progress=None) -> dict:
     (x0, x1), (y0, y1), (z0, z1) = grid.bounds
     centre = ((x0 + x1) / 2, (y0 + y1) / 2)
 
-    sweep = ws.sweep_workspace(manipulator, grid, orientations, strokes, thresholds,
-                               progress=progress)
+    specs = [SweepSpec(manipulator, thresholds, grid, orientations, strokes, label='workspace')]
+    total_set = None
+    if args.total_orientation:
+        total_set = parse_orientation_set(args.total_orientation)
+        specs.append(SweepSpec(manipulator, thresholds, grid, total_set, strokes,
+                               per_orientation_maps=False, label='total orientation'))
+    maps = dask_runner.run_sweeps(specs, client, args.chunk_poses, args.kernel, progress)
+    sweep = maps[0].workspace_sweep()
     volumes = sweep.volumes()
     z_plane = float(levels[0])
     below = (z0, z_plane) if z_plane > z0 else None
@@ -166,6 +225,7 @@ def analyse(manipulator, thresholds, args, progress=None) -> dict:
     return {'grid': grid, 'orientations': orientations, 'strokes': strokes, 'levels': levels,
             'sweep': sweep, 'volumes': volumes, 'below': below, 'volumes_below': volumes_below,
             'column': column, 'rotation': rotation, 'z_plane': z_plane, 'centre': centre,
+            'total': maps[1] if total_set is not None else None,
             'settings': {'resolution_m': resolution, 'strokes': int(len(strokes)),
                          'phi_strokes': int(len(phi_strokes)), 'column_step_m': column_step,
                          'phi_scan_step_rad': phi_step, 'bisection_tolerance': 1e-6,
@@ -192,7 +252,7 @@ def summarise(manipulator, result: dict) -> dict:
     summary = {'manipulator': manipulator.name, 'settings': result['settings'],
                'stroke_range_m': [manipulator.stroke_min_m, manipulator.stroke_max_m],
                'strokes_m': strokes.tolist(), 'frame_levels_m': result['levels'].tolist(),
-               'sweep_seconds': sweep.seconds, 'sweep_poses': int(sweep.score.size),
+               'sweep_seconds': sweep.seconds, 'sweep_poses': int(sweep.flags['safe'].size),
                'orientations': []}
     for o, phi in enumerate(result['orientations']):
         entry = {'orientation_rad': phi.tolist(),
@@ -318,8 +378,65 @@ def summarise(manipulator, result: dict) -> dict:
                 f"({100 * v['adjustable_m3'][o] / v['box_m3']:.1f} % of the box), best fixed "
                 f"s23 = {v['best_fixed_stroke_m'][o]:g} m: {v['best_fixed_m3'][o]:.2f} m^3; "
                 f"ratio {v['ratio_adjustable_to_best_fixed'][o]:.3f}.")
+    # 4. total orientation workspace
+    total = result.get('total')
+    if total is not None:
+        summary['total_orientation'] = total_orientation_summary(total)
+        orientations = total.spec.orientations
+        for c in ('safe', 'collision_free_force_closed'):
+            v = summary['total_orientation']['volumes'][c]
+            statements.append(
+                f'Total orientation workspace ({len(orientations)} orientations, phi_x in '
+                f'[{orientations[:, 0].min():.4g}, {orientations[:, 0].max():.4g}], phi_y in '
+                f'[{orientations[:, 1].min():.4g}, {orientations[:, 1].max():.4g}], phi_z in '
+                f'[{orientations[:, 2].min():.4g}, {orientations[:, 2].max():.4g}] rad), '
+                f"{c.replace('_', ' ')}: best fixed s23 = {v['best_fixed_stroke_m']:g} m "
+                f"{v['best_fixed_m3']:.2f} m^3; one stroke for all orientations "
+                f"{v['one_stroke_m3']:.2f} m^3; stroke per orientation {v['adjustable_m3']:.2f}"
+                f' m^3 (box {v["box_m3"]:g} m^3).')
     summary['statements'] = statements
     return summary
+
+
+def total_orientation_summary(maps) -> dict:
+    """JSON-ready volumes of a total orientation sweep (`SweepMaps.total_orientation_volumes`)."""
+    volumes = maps.total_orientation_volumes()
+    spec = maps.spec
+    return {'orientations_rad': spec.orientations.tolist(), 'strokes_m': spec.strokes.tolist(),
+            'poses': spec.pose_count, 'seconds': maps.seconds,
+            'volumes': {c: {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                            for k, v in entry.items()} for c, entry in volumes.items()}}
+
+
+def write_total_orientation(out_dir: str, maps) -> dict:
+    """total_orientation.csv (one row per criterion and configuration), .npz (the maps)."""
+    files = {'total_orientation_csv': os.path.join(out_dir, 'total_orientation.csv'),
+             'total_orientation_npz': os.path.join(out_dir, 'total_orientation.npz')}
+    volumes = maps.total_orientation_volumes()
+    strokes = maps.spec.strokes
+    with open(files['total_orientation_csv'], 'w', newline='', encoding='utf-8') as stream:
+        writer = csv.writer(stream)
+        writer.writerow(['criterion', 'configuration', 's23_m', 'volume_m3', 'fraction',
+                         'nodes'])
+        for c, v in volumes.items():
+            for k, s in enumerate(strokes):
+                writer.writerow([c, 'fixed', repr(float(s)), repr(float(v['fixed_m3'][k])),
+                                 repr(float(v['fixed_m3'][k] / v['box_m3'])),
+                                 v['fixed_nodes'][k]])
+            writer.writerow([c, 'one_stroke_for_all', '', repr(v['one_stroke_m3']),
+                             repr(v['one_stroke_m3'] / v['box_m3']), v['one_stroke_nodes']])
+            writer.writerow([c, 'stroke_per_orientation', '', repr(v['adjustable_m3']),
+                             repr(v['adjustable_m3'] / v['box_m3']), v['adjustable_nodes']])
+    grid = maps.spec.grid
+    arrays = {'x_m': grid.x, 'y_m': grid.y, 'z_m': grid.z, 'strokes_m': strokes,
+              'orientations_rad': maps.spec.orientations}
+    for c in ws.WORKSPACE_CRITERIA:
+        i = ws.WORKSPACE_CRITERIA.index(c)
+        arrays[f'all_orientation_stroke_bits_{c}'] = maps.all_orientation_bits[i].reshape(
+            grid.shape)
+        arrays[f'orientations_passing_{c}'] = maps.orientations_passing[i].reshape(grid.shape)
+    np.savez_compressed(files['total_orientation_npz'], **arrays)
+    return files
 
 
 def _collision_pairs(manipulator, rot, ff) -> str:
@@ -503,7 +620,7 @@ def write_npz(path: str, result: dict) -> None:
     sweep, rot = result['sweep'], result['rotation']
     arrays = {'x_m': sweep.grid.x, 'y_m': sweep.grid.y, 'z_m': sweep.grid.z,
               'strokes_m': sweep.strokes, 'orientations_rad': sweep.orientations,
-              'score': sweep.score, 'best_stroke_m': sweep.best_stroke(),
+              'best_stroke_m': sweep.best_stroke(),
               'node_weights': sweep.grid.weights(),
               'cell_volume_m3': np.array(sweep.grid.cell_volume_m3),
               'rotation_point_m': np.array(rot.point_m), 'rotation_strokes_m': rot.strokes}
@@ -559,8 +676,10 @@ def main(argv=None) -> int:
         thresholds = load_thresholds(args.safety_params or package_share_path(
             'params', 'safety_monitor.yaml'))
         started = time.monotonic()
-        result = analyse(manipulator, thresholds, args,
-                         progress=Progress('workspace sweep', not args.no_progress))
+        with cluster_from_arguments(args) as client:
+            result = analyse(manipulator, thresholds, args, client=client,
+                             progress=dask_runner.ProgressBar('workspace sweep',
+                                                              not args.no_progress))
         summary = summarise(manipulator, result)
         os.makedirs(args.out, exist_ok=True)
         files = {'npz': os.path.join(args.out, 'workspace.npz'),
@@ -569,6 +688,8 @@ def main(argv=None) -> int:
                  'summary_txt': os.path.join(args.out, 'summary.txt')}
         write_npz(files['npz'], result)
         write_volumes_csv(files['volumes_csv'], result)
+        if result['total'] is not None:
+            files.update(write_total_orientation(args.out, result['total']))
         if not args.no_plots:
             files.update(plot_workspace(manipulator, result, args.out))
         summary['files'] = files
@@ -578,7 +699,7 @@ def main(argv=None) -> int:
             stream.write(text)
         with open(files['summary_json'], 'w', encoding='utf-8') as stream:
             json.dump(summary, stream, indent=2)
-    except (ValueError, OSError) as error:
+    except (ValueError, OSError, TimeoutError) as error:
         print(f'cdpm-twin workspace: error: {error}', file=sys.stderr)
         return 2
     if args.json:
