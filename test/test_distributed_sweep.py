@@ -162,3 +162,77 @@ def test_orientation_sets():
     for bad in ('grid:1,2,3', 'sphere:1,2,3,4', 'grid:0.1,0.1,0.1,2.5', 'grid:x,0,0,3'):
         with pytest.raises(ValueError, match='orientation set'):
             parse_orientation_set(bad)
+
+
+# ---------------------------------------------------------------------------------------------
+# Design studies
+
+from cdpm_twin.model.manipulator import package_share_path   # noqa: E402
+from cdpm_twin.studies import design_study as ds             # noqa: E402
+
+
+def study_document(**changes):
+    study = {'name': 'tiny', 'manipulator': 'thesis_manipulator.yaml',
+             'parameters': {'lower_ring_height_m': [3.0, 4.0],
+                            'stroke_range_m': [[2.0, 4.0], [1.0, 4.5]]},
+             'sweep': {'resolution_m': 2.0, 'stroke_step_m': 1.0,
+                       'total_orientation': 'grid:0.1,0.1,0,3'}}
+    for key, value in changes.items():
+        target = study
+        *parents, leaf = key.split('.', 1)
+        for part in parents:
+            target = target[part]
+        target[leaf] = value
+    return {'design_study': study}
+
+
+def test_the_shipped_study_parses():
+    study = ds.load_study(package_share_path('params', 'design_study_thesis.yaml'))
+    designs = study.designs()
+    assert len(designs) == 5 * 4
+    assert {d['lower_ring_height_m'] for d in designs} >= {4.0}
+    assert (2.0, 4.0) in {d['stroke_range_m'] for d in designs}   # the thesis's choice
+
+
+def test_a_design_is_the_base_manipulator_with_its_parameters():
+    study = ds.parse_study(study_document())
+    m = ds.design_manipulator(study, {'lower_ring_height_m': 3.0, 'stroke_range_m': (1.0, 4.5),
+                                      'body3_anchor_scale': 2.0}, 'x')
+    base = thesis_manipulator()
+    assert sorted(set(m.frame_points_m[:, 2])) == [3.0, 8.0]
+    assert (m.stroke_min_m, m.stroke_max_m) == (1.0, 4.5)
+    upper = m.upper_mask.astype(bool)
+    assert np.allclose(m.anchors_local_m[upper, :2], 2 * base.anchors_local_m[upper, :2])
+    assert np.allclose(m.anchors_local_m[~upper], base.anchors_local_m[~upper])
+    assert np.allclose(ds.design_strokes(m, study.sweep), [1.0, 2.0, 3.0, 4.0, 4.5])
+
+
+@pytest.mark.parametrize('key, value, named', [
+    ('parameters.lower_ring_hieght_m', [3.0], 'parameters.lower_ring_hieght_m'),
+    ('parameters.manipulator.prismatic.axis', [1.0], 'parameters.manipulator.prismatic.axis'),
+    ('sweep.resolutoin_m', 0.5, 'sweep.resolutoin_m'),
+    ('combin', 'grid', 'combin'),
+    ('parameters.stroke_range_m', [[4.0, 2.0]], 'parameters.stroke_range_m[0]'),
+    ('sweep.total_orientation', 'grid:0.1', 'sweep.total_orientation'),
+])
+def test_a_bad_key_is_rejected_by_name(key, value, named):
+    with pytest.raises(ds.DesignStudyError, match=f"'{named.replace('[', '.').replace(']', '.')}'"):
+        ds.parse_study(study_document(**{key: value}))
+
+
+def test_a_tiny_study_runs_and_writes_its_table(tmp_path):
+    import json as json_module
+    from cdpm_twin.tools import design_cli
+    path = tmp_path / 'study.yaml'
+    import yaml
+    path.write_text(yaml.safe_dump(study_document()))
+    args = design_cli.build_parser().parse_args([str(path), '--out', str(tmp_path / 'out'),
+                                                 '--workers', '0', '--no-progress'])
+    result = design_cli.run(args)
+    rows = json_module.loads((tmp_path / 'out' / 'designs.json').read_text())['designs']
+    assert len(rows) == 4 and (tmp_path / 'out' / 'designs.png').stat().st_size > 0
+    for row in rows:
+        assert row['safe_adjustable_m3'] >= row['safe_best_fixed_m3'] > 0
+        assert row['total_safe_adjustable_m3'] >= row['total_safe_one_stroke_m3'] >= \
+            row['total_safe_best_fixed_m3']
+    assert len(result['rows']) == 4

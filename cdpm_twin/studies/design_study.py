@@ -387,12 +387,12 @@ def plot_study(study: DesignStudy, rows: list[dict], path: str) -> None:
             ax.grid(alpha=0.3)
         axes[0][j].set_title('safe workspace, orientation '
                              f"({', '.join(f'{a:.3g}' for a in study.sweep.orientations[0])})"
-                             ': adjustable (solid), best fixed s23 (dashed)', fontsize=8)
+                             ':\nadjustable (solid), best fixed s23 (dashed)', fontsize=8)
         axes[0][j].legend(fontsize=7)
         if total:
             axes[1][j].set_title(f'total orientation workspace ({study.sweep.total_orientation})'
-                                 ': stroke per orientation (solid), one stroke (dotted), '
-                                 'best fixed (dashed)', fontsize=8)
+                                 ':\nstroke per orientation (solid), one stroke for all '
+                                 '(dotted), best fixed (dashed)', fontsize=8)
     fig.suptitle(study.name, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)

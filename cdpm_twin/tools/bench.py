@@ -1,4 +1,6 @@
 """`cdpm-twin bench [--quick] [--json FILE] [--repeat N] [--rows 1,2,...]`: the benchmarks.
+(`cdpm-twin bench distributed ...`: the workspace sweep serial against Dask workers,
+tools/bench_distributed.py.)
 
 Every figure is measured in the same run as its baseline (interleaved repetitions, medians),
 and the JSON records the machine (CPU model, cores, load, versions, OPENBLAS_CORETYPE).
@@ -1272,6 +1274,10 @@ def _jsonable(value):
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ['distributed']:     # `cdpm-twin bench distributed`: the Dask sweep
+        from .bench_distributed import main as distributed_main
+        return distributed_main(argv[1:])
     args = build_parser().parse_args(argv)
     rows = [r.strip() for r in args.rows.split(',') if r.strip()]
     unknown = [r for r in rows if r not in ROWS]
