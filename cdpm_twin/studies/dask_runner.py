@@ -79,6 +79,22 @@ def _has_bokeh() -> bool:
     return importlib.util.find_spec('bokeh') is not None
 
 
+def warm_workers(client) -> dict:
+    """Load the compiled kernels on every worker now (from the numba cache; compiled there if
+    cold), so that timing excludes it; {worker address: seconds}."""
+    return client.run(_warm_kernels)
+
+
+def _warm_kernels() -> float:
+    import numpy as np
+
+    from ..model.fast_check import FastChecker
+    from ..model.manipulator import thesis_manipulator
+    started = time.perf_counter()
+    FastChecker(thesis_manipulator()).check_rows(np.array([[5.0, 5.0, 4.5, 0, 0, 0, 3.0]]))
+    return time.perf_counter() - started
+
+
 class ProgressBar:
     """A bar on stderr, rewritten in place on a terminal; one line per 10 % otherwise."""
 

@@ -166,6 +166,7 @@ def chunk_poses_array(spec: SweepSpec, chunk: Chunk) -> np.ndarray:
 def check_chunk(spec: SweepSpec, chunk: Chunk, kernel: str = 'per_pose') -> dict:
     """Check one chunk and reduce it (module docstring). kernel: 'per_pose' (default) or
     'simd' (`FastChecker.check_rows`). Runs on a Dask worker or in this process."""
+    started = time.perf_counter()
     poses = chunk_poses_array(spec, chunk)
     n_p, n_o, ns = poses.shape[:3]
     checker = _checker(spec)
@@ -199,6 +200,7 @@ def check_chunk(spec: SweepSpec, chunk: Chunk, kernel: str = 'per_pose') -> dict
             limit_violation=figures['limit'], safe=figures['safe'])).score
         result['stroke_bits'] = stroke_bits
         result['best_stroke'] = np.argmax(score, axis=-1).T.astype(np.int8)
+    result['compute_s'] = time.perf_counter() - started     # on the worker (bench: overhead)
     return result
 
 
@@ -219,6 +221,7 @@ class SweepReduction:
                             if spec.per_orientation_maps else None)
         self.covered = np.zeros((no, npos), dtype=bool)
         self.redo_count = 0
+        self.compute_s = 0.0        # summed over the chunks, where they ran
 
     def add(self, result: dict) -> None:
         ch = result['chunk']
@@ -232,13 +235,15 @@ class SweepReduction:
             self.stroke_bits[:, ch.o0:ch.o1, ch.p0:ch.p1] = result['stroke_bits']
             self.best_stroke[ch.o0:ch.o1, ch.p0:ch.p1] = result['best_stroke']
         self.redo_count += result['redo_count']
+        self.compute_s += result['compute_s']
 
     def finish(self, seconds: float = 0.0) -> 'SweepMaps':
         if not self.covered.all():
             raise ValueError(f'sweep {self.spec.label!r}: {int((~self.covered).sum())} '
                              '(orientation, position) pairs never checked')
         return SweepMaps(self.spec, self.all_orientation_bits, self.orientations_passing,
-                         self.pose_counts, self.stroke_bits, self.best_stroke, seconds)
+                         self.pose_counts, self.stroke_bits, self.best_stroke, seconds,
+                         self.compute_s)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -251,7 +256,8 @@ class SweepMaps:
     pose_counts: np.ndarray              # (7, no, ns) int64
     stroke_bits: np.ndarray | None       # (7, no, npos) uint64
     best_stroke: np.ndarray | None       # (no, npos) int8: index of the best-score stroke
-    seconds: float = 0.0
+    seconds: float = 0.0                 # wall time of the run (of all specs run together)
+    compute_s: float = 0.0               # time in check_chunk, summed over the chunks
 
     def _grid_shaped(self, flat: np.ndarray) -> np.ndarray:
         return flat.reshape(flat.shape[:-1] + self.spec.grid.shape)

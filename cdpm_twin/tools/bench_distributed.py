@@ -4,17 +4,20 @@ workers (or the workers of --scheduler), and the cost of one chunk on the cluste
 
 - poses/s of the same sweep (thesis manipulator, 0.5 m grid x 3 orientations x 9 strokes,
   202,419 poses; --quick: 1 m grid x 1 orientation x 5 strokes), chunks of
-  DEFAULT_CHUNK_POSES; each cluster's workers first check one small sweep (loading the
-  kernels, excluded) and every run's counts are compared with the serial run's;
-- chunk overhead: many one-position chunks (9 poses each) on the cluster: the wall time per
-  chunk x workers, minus the same chunks' check time in this process: what Dask and the
-  chunk's set-up add per chunk.
+  DEFAULT_CHUNK_POSES; each cluster's workers first load the kernels and check one small
+  sweep (excluded), and every run's counts are compared with the serial run's;
+- chunk overhead: many one-position chunks (9 poses each) on the cluster: the workers' wall
+  time per chunk (wall x workers / chunks) minus the time spent in check_chunk (measured on
+  the worker): what Dask adds per chunk;
+- poses/s in chunk: poses / time in check_chunk summed over the workers (below the serial
+  figure when the workers share the cores with other processes).
 Workers are processes x 1 thread; numba one thread each.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 
@@ -77,21 +80,29 @@ def run(quick: bool, scheduler: str | None, chunk_poses: int) -> dict:
         with dask_runner.dask_client(address, workers) as client:
             start_s = time.perf_counter() - t0
             n_workers = len(client.scheduler_info()['workers'])
+            dask_runner.warm_workers(client)        # every worker, not only the first
             dask_runner.run_sweeps([warm], client, chunk_poses)
             seconds, (maps,) = _timed(lambda: dask_runner.run_sweeps([main], client,
                                                                      chunk_poses))
             small_s, (small_maps,) = _timed(lambda: dask_runner.run_sweeps([small], client,
                                                                            one_chunk))
-        overhead_ms = 1e3 * (small_s * n_workers - small_serial_s) / small_chunks
+        # per chunk: the workers' wall time not spent in check_chunk
+        overhead_ms = 1e3 * (small_s * n_workers - small_maps.compute_s) / small_chunks
         result['clusters'].append({
             'scheduler': address or 'LocalCluster', 'workers': n_workers,
             'start_s': start_s, 'seconds': seconds, 'poses_per_s': main.pose_count / seconds,
             'speed_up': serial_s / seconds, 'counts_equal_serial': _same(maps, reference),
+            'worker_compute_s': maps.compute_s,
+            'worker_poses_per_compute_s': main.pose_count / maps.compute_s,
             'overhead_chunks': small_chunks, 'overhead_chunk_poses': one_chunk,
             'chunk_overhead_ms': overhead_ms,
             'overhead_counts_equal_serial': _same(small_maps, small_reference),
             'overhead_share_at_default_chunk': overhead_ms * 1e-3 / (
                 chunk_poses / (main.pose_count / serial_s))})
+    # the machine is shared: the serial run again, after the clusters, shows the drift
+    after_s, _ = _timed(lambda: run_serial([main], chunk_poses))
+    result['serial_after'] = {'seconds': after_s, 'poses_per_s': main.pose_count / after_s}
+    result['load_average_at_end'] = list(os.getloadavg())
     return result
 
 
@@ -101,15 +112,22 @@ def table(result: dict) -> str:
              f"{result['chunk_poses']:,} (machine: {m.get('cpu_model')}, "
              f"{m.get('cpus_available')} cpus)",
              f"{'run':<26}{'poses/s':>12}{'speed-up':>10}{'wall s':>9}{'start s':>9}"
-             f"{'chunk overhead':>16}{'counts = serial':>17}",
+             f"{'chunk overhead':>16}{'poses/s in chunk':>18}{'counts = serial':>17}",
              f"{'serial (this process)':<26}{result['serial']['poses_per_s']:>12,.0f}"
-             f"{1.0:>10.2f}{result['serial']['seconds']:>9.2f}{'':>9}{'':>16}{'(reference)':>17}"]
+             f"{1.0:>10.2f}{result['serial']['seconds']:>9.2f}{'':>9}{'':>16}"
+             f"{result['serial']['poses_per_s']:>18,.0f}{'(reference)':>17}"]
+    after = result['serial_after']
     for c in result['clusters']:
         name = f"{c['scheduler']} x {c['workers']}"
         lines.append(f"{name:<26}{c['poses_per_s']:>12,.0f}{c['speed_up']:>10.2f}"
                      f"{c['seconds']:>9.2f}{c['start_s']:>9.1f}"
                      f"{c['chunk_overhead_ms']:>13.1f} ms"
+                     f"{c['worker_poses_per_compute_s']:>18,.0f}"
                      f"{str(c['counts_equal_serial'] and c['overhead_counts_equal_serial']):>17}")
+    lines.append(f"{'serial again, after':<26}{after['poses_per_s']:>12,.0f}"
+                 f"{result['serial']['seconds'] / after['seconds']:>10.2f}{after['seconds']:>9.2f}")
+    lines.append(f"load average at start {m.get('load_average_at_start')}, at end "
+                 f"{[round(v, 2) for v in result['load_average_at_end']]}")
     return '\n'.join(lines)
 
 
