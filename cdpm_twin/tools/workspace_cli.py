@@ -55,41 +55,6 @@ QUICK = {'resolution': 1.0, 'strokes': 5, 'phi_strokes': 5, 'column_step': 0.05,
          'phi_step': 0.01}
 
 
-class Progress:
-    """A percentage line on stderr: rewritten in place on a terminal, one line per 10 %
-    otherwise (logs, CI)."""
-
-    def __init__(self, label: str, enabled: bool = True, stream=None):
-        self.label = label
-        self.enabled = enabled
-        self.stream = stream or sys.stderr
-        self.tty = hasattr(self.stream, 'isatty') and self.stream.isatty()
-        self.started = time.monotonic()
-        self.last_decile = -1
-        self.last_time = 0.0
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.enabled or total <= 0:
-            return
-        now = time.monotonic()
-        elapsed = now - self.started
-        fraction = done / total
-        eta = elapsed / fraction - elapsed if fraction > 0 else float('nan')
-        text = (f'{self.label}: {100 * fraction:5.1f} % ({done}/{total} poses, '
-                f'{elapsed:.0f} s, ~{eta:.0f} s left)')
-        if self.tty:
-            if now - self.last_time >= 0.5 or done == total:
-                self.stream.write('\r' + text + ('\n' if done == total else ''))
-                self.stream.flush()
-                self.last_time = now
-        else:
-            decile = int(10 * fraction)
-            if decile != self.last_decile or done == total:
-                self.stream.write(text + '\n')
-                self.stream.flush()
-                self.last_decile = decile
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='cdpm-twin workspace', description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
