@@ -1,7 +1,33 @@
 #!/usr/bin/env bash
-# The test command of the README: set up the venv, then run every test (several of them start
-# real rclpy nodes in separate processes, and one builds the package with colcon).
-set -euo pipefail
+# The test command of the README: set up the venv, then run every test in two phases:
+#   1. on two worker processes (pytest-xdist): the tests that start no node, a module per
+#      worker at a time (module fixtures are built once), and beside them, one after another,
+#      the live modules marked `timing_free` (the colcon build, the bench smoke, the bag
+#      regression: nothing in them depends on CPU headroom);
+#   2. the other tests marked `ros` (real rclpy nodes in separate processes), one at a time:
+#      their CPU and DDS domains are their own.
+# Arguments go to both phases (e.g. -q, -x, -k EXPR). `--simd` instead runs the tests of the
+# optional SIMD batch kernel alone (its first compile takes minutes and several GB).
+# The exit code is the first failing phase's (5, no test collected, only if both collect none).
+set -uo pipefail
 cd "$(dirname "$0")/.."
+set -e
 source .ci/setup.sh
-exec .venv/bin/python -m pytest "$@"
+set +e
+pytest=(.venv/bin/python -m pytest)
+if [ "${1:-}" = "--simd" ]; then
+  shift
+  exec "${pytest[@]}" -m simd "$@"
+fi
+start=$(date +%s)
+"${pytest[@]}" -n 2 --dist loadgroup -m "not simd and (not ros or timing_free)" "$@"
+parallel=$?
+echo "test.sh: parallel phase exit $parallel after $(( $(date +%s) - start )) s"
+"${pytest[@]}" -m "not simd and ros and not timing_free" "$@"
+serial=$?
+echo "test.sh: serial phase exit $serial after $(( $(date +%s) - start )) s in all"
+if [ "$parallel" -eq 5 ] && [ "$serial" -eq 5 ]; then exit 5; fi
+for status in "$parallel" "$serial"; do
+  if [ "$status" -ne 0 ] && [ "$status" -ne 5 ]; then exit "$status"; fi
+done
+exit 0

@@ -5,13 +5,20 @@ so the environment is set before any test imports rclpy, and subprocesses inheri
 """
 import os
 import random
+import re
 import sys
 import tempfile
+
+import pytest
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 # A domain of its own per test session, so that two sessions on one machine (a developer's
 # and CI's, or parallel helpers) never see each other's nodes.
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
+if os.environ.get('PYTEST_XDIST_WORKER'):
+    # an xdist worker inherits its controller's domain: one of its own (the parallel phase
+    # runs no live test, but nothing is to be shared by chance)
+    os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 100))
 os.environ.setdefault('ROS_LOG_DIR', os.path.join(tempfile.gettempdir(), 'cdpm_twin_ros_log'))
 # The monitors' default state files (the last approved pose, per user) of this session only:
 # a test never starts from a pose approved by another run, nor touches the user's own
@@ -29,3 +36,32 @@ if sys.prefix not in _prefix.split(os.pathsep):
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if REPO_ROOT not in sys.path:
     sys.path.insert(0, REPO_ROOT)
+
+
+# A module whose tests start nodes, DDS participants or benchmark chains carries the `ros`
+# marker: .ci/test.sh runs the others in parallel (pytest-xdist) and these alone afterwards,
+# where their CPU and their DDS domains are their own. A `ros` module that also carries
+# `timing_free` (nothing in it depends on CPU headroom: no rate, latency or "within N s"
+# figure) runs in the parallel phase instead, beside node-free tests and never beside another
+# live module: all of those form one xdist group, run one after another on one worker.
+_STARTS_NODES = re.compile(r"rclpy\.init\(|create_node\(|\bTwin\(|\bProbe\(|\bspawn_\w*\("
+                           r"|reliability_helpers|'-m', 'cdpm_twin\.(nodes|tools\.bench)")
+
+
+@pytest.hookimpl(tryfirst=True)   # before xdist's own hook reads the groups
+def pytest_collection_modifyitems(config, items):
+    unmarked = {}
+    for item in items:
+        path = str(item.path)
+        if item.get_closest_marker('timing_free') is not None:
+            item.add_marker(pytest.mark.xdist_group('live_timing_free'))
+        elif item.get_closest_marker('ros') is None:
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))   # a module per worker
+        if item.get_closest_marker('ros') is None and path not in unmarked:
+            with open(path, encoding='utf-8') as stream:
+                unmarked[path] = bool(_STARTS_NODES.search(stream.read()))
+    offenders = sorted(os.path.basename(p) for p, starts in unmarked.items() if starts)
+    if offenders:
+        raise pytest.UsageError(
+            f'{", ".join(offenders)}: start nodes but some of their tests lack the ros marker '
+            '(pytestmark = pytest.mark.ros): they would run in the parallel phase')

@@ -15,6 +15,8 @@ from cdpm_twin.nodes.messages import stamp_text
 
 from live_helpers import WARMUP_POSE, Twin
 
+pytestmark = pytest.mark.ros   # starts nodes: runs in the serial phase (.ci/test.sh)
+
 DOMAIN_ID = int(os.environ['ROS_DOMAIN_ID']) % 100 + 121
 MAX_STEP_M = 0.05          # params/kinematics_node.yaml
 HERE = os.path.dirname(os.path.abspath(__file__))

@@ -27,6 +27,8 @@ from cdpm_twin.nodes.messages import (REJECTION_TOPIC, pose_joint_state, rejecti
 from live_helpers import (REPO_ROOT, Twin, node_env, params_path, read_log, status_values,
                           verdict_values)
 
+pytestmark = pytest.mark.ros   # starts nodes: runs in the serial phase (.ci/test.sh)
+
 GOOD_POSE = [5.0, 5.0, 4.5, 0.05, 0.0, 0.0, 2.5]
 GOOD_STAMP = (3000, 8)
 HALF = 0.5 * 0.1

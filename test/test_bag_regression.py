@@ -14,6 +14,10 @@ from cdpm_twin.bag_io.reader import read_bag_messages
 from cdpm_twin.model.manipulator import package_share_path
 from cdpm_twin.tools.main_job import Listener, command_steps, run_trajectory, stamp_ns
 
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh), never beside another live module
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
+
 DOMAIN_ID = int(os.environ['ROS_DOMAIN_ID']) % 100 + 131
 TOLERANCE = 1e-12
 

@@ -10,6 +10,10 @@ import pytest
 
 from cdpm_twin.tools import bench
 
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh), never beside another live module
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
+
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

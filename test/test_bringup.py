@@ -14,6 +14,8 @@ import pytest
 
 from live_helpers import REPO_ROOT, WARMUP_POSE, Probe, wait_until
 
+pytestmark = pytest.mark.ros   # starts nodes: runs in the serial phase (.ci/test.sh)
+
 POSE_ARGS = [str(v) for v in WARMUP_POSE]
 
 

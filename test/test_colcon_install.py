@@ -18,6 +18,10 @@ import time
 
 import pytest
 
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh), never beside another live module
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NODE_EXECUTABLES = {'kinematics_node': 'kinematics_node', 'safety_monitor': 'safety_monitor',
                     'recorder': 'recorder'}

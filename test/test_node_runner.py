@@ -13,6 +13,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.ros   # starts nodes: runs in the serial phase (.ci/test.sh)
+
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # A node that, half built, gets the signal (sent to its own process, as `kill` would) and

@@ -24,6 +24,8 @@ from cdpm_twin.model.trajectory import thesis_trajectory
 from cdpm_twin.nodes.messages import parse_setpoints, pose_joint_state, stamp_text
 from live_helpers import Twin, params_path, verdict_values, status_values
 
+pytestmark = pytest.mark.ros   # starts nodes: runs in the serial phase (.ci/test.sh)
+
 CODES = {'a': 1, 'b': 2, 'd': 4, 'a_after_kill': 5}
 
 
