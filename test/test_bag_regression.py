@@ -68,7 +68,7 @@ def test_replaying_a_committed_bag_reproduces_its_outputs(live, name):
     bag = package_share_path('bags', f'thesis_{name}')
     approved, clearances, verdicts = recorded_outputs(bag)
     assert approved and clearances and verdicts
-    run = run_trajectory(name, bag, context, listener, str(tmp), rate_factor=2.0,
+    run = run_trajectory(name, bag, context, listener, str(tmp), rate_factor=4.0,
                          commission=True)
     out = run.outputs
     # the approvals of the commands (the holds carry the monitor's clock: not reproducible)

@@ -38,7 +38,7 @@ across runs. Rows:
    wrapper) and scipy's least_squares (MINPACK LM) with the same analytic Jacobian on the same
    lengths and starts; also without a start (the three fallback starts). Goal <= 150 us.
 
---quick (CI smoke test): short runs, about 40-60 s with a warm numba cache; the first run on a
+--quick (CI smoke test): short runs (2 s chains), about 40-60 s with a warm numba cache; the first run on a
 machine also compiles fast_check (~20 s; `compile_s` in the JSON) and motion.py's kernels.
 A row that cannot run says why ('not_available'). ROS processes get
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random ROS_DOMAIN_ID in 101..130 per scenario.
@@ -147,9 +147,9 @@ class Settings:
         self.hop_seconds = 1.0 if quick else 5.0
         self.hop_runs = 1 if quick else 4                  # per executor, alternating
         self.twin_slow_seconds = 10.0
-        self.chain_seconds = 5.0 if quick else 60.0
+        self.chain_seconds = 2.0 if quick else 60.0
         self.chain_runs = 1 if quick else 3                  # bare / twin, alternating
-        self.recorder_seconds = 2.0 if quick else 60.0
+        self.recorder_seconds = 1.0 if quick else 60.0
         self.workspace_resolution_m = 1.0 if quick else 0.5
         self.publish_calls = 200 if quick else 2000          # per case of publish_cost
         self.arithmetic_passes = 200 if quick else 2000
