@@ -16,7 +16,8 @@ A malformed command is dropped here, counted, logged (throttled) and reported to
 monitor on `rejected_commands` (topic, stamp, reason: `messages.rejection_notice`), which
 publishes the 'rejected: ...' verdict. (The monitor used to take every command a second time
 to find the malformed ones; that cost it ~200 us of CPU per command at 1 kHz.) The node's own
-counts are on /diagnostics as 'cdpm_twin/kinematics_node: commands'.
+counts are on /diagnostics as '<fully qualified node name>: commands' (e.g.
+'/kinematics_node: commands').
 
 Topics, QoS and parameters: msg_docs/topics.md, msg_docs/kinematics_node.md.
 Run:
@@ -46,6 +47,7 @@ from ..model.safety import load_thresholds
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .gate_state import GATE_STATE_QOS, GATE_STATE_TOPIC
 from .kernel_readiness import KernelReadiness
+from .parameters import check_unknown_overrides
 from .node_runner import StartupError, spin_node
 from .messages import (REJECTION_TOPIC, MalformedCommand, PoseCommand, error_stamp,
                        parse_pose_joint_state, parse_pose_stamped, pose_message,
@@ -53,7 +55,8 @@ from .messages import (REJECTION_TOPIC, MalformedCommand, PoseCommand, error_sta
                        setpoint_message)
 
 NODE_NAME = 'kinematics_node'
-STATUS_NAME = 'cdpm_twin/kinematics_node: commands'
+# /diagnostics status '<fully qualified node name>: commands' (e.g. '/ns1/kinematics_node: ...')
+STATUS_SUFFIX = ': commands'
 # What the node publishes (pose_to_check, candidates): reliable, deep enough for a 1 kHz
 # stream to burst 100 ms. It subscribes with draining.RECEIVE_QOS (KEEP_ALL).
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
@@ -184,9 +187,9 @@ class KinematicsNode(Node):
             (fast_check.__file__,), self.get_logger())
         known = {'manipulator_file', 'frame_id', 'default_stroke_m', 'diagnostics_period_s',
                  'stroke_resolution', 'max_stroke_step_m', 'safety_params_file', 'use_sim_time'}
-        # rclpy ignores overrides it was not asked to declare: a typo would go unnoticed.
-        for key in sorted(set(getattr(self, '_parameter_overrides', {})) - known):
-            self.get_logger().warning(f"unknown parameter '{key}' ignored")
+        # rclpy ignores overrides it was not asked to declare: a typo would go unnoticed
+        # (keys of a shared /** section are ignored: nodes/parameters.py)
+        check_unknown_overrides(self, sorted(known))
 
     # -- commands ------------------------------------------------------------------------------
     def _drop(self, topic: str, stamp, error: MalformedCommand) -> None:
@@ -320,7 +323,7 @@ class KinematicsNode(Node):
                   'monitor_gate_state_age_s': '' if self._gate_state_time is None
                   else round(now - self._gate_state_time, 3)}
         status = DiagnosticStatus(
-            level=level, name=STATUS_NAME, hardware_id=self._manipulator.name,
+            level=level, name=self.get_fully_qualified_name() + STATUS_SUFFIX, hardware_id=self._manipulator.name,
             message=(self._kernels.message() if kernel_state != 'ready' else
                      ('safety monitor gone: no gate_state for '
                       f'{MONITOR_TIMEOUT_S} s' if self._gate_state_time is not None else

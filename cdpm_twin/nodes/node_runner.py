@@ -101,6 +101,8 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
     """rclpy.init, build each of `node_classes` (in order, in one context: one DDS
     participant), spin them all with one EventsExecutor in this thread; the exit code."""
     use_participant_profile()
+    from .parameters import set_process_arguments
+    set_process_arguments(args)    # whose --params-file sections are the nodes' own
     stop = _StopSignals()
     try:
         # no rclpy signal handlers: ours stop the executor in this thread, and the context

@@ -5,10 +5,25 @@ the floating-point or integer range from its bounds) and returns the values. It 
 start-up (StartupError naming the key) on a key the table does not know (rclpy would ignore
 a misspelt override, which would silently keep its default), a non-finite float, an integer
 given for a float, and anything rclpy refuses (a value out of range, a wrong type).
+
+Unknown keys and shared files (`check_unknown_overrides`, used by every node): a key this
+node does not know stops start-up when it was meant for this node — from a section of a
+`--params-file` that names the node (`/**/safety_monitor`, `/ns1/safety_monitor`,
+`safety_monitor`), from a `-p key:=value`, or from overrides given in code — and is ignored
+with one info line when it comes only from a wildcard section (`/**`, `/ns1/*`): such a
+section is shared by every node of a suite (params/suite.yaml) and holds keys for the
+others. rclpy hands the node the merged overrides and not where each came from, so the
+`--params-file` files named in the process's arguments are read here (YAML, as rcl reads
+them) to find the sections that match the node's fully qualified name. A file that launch
+writes for a node's own `<param>` entries (`launch_params_*`, keyed `/**`) is the node's
+own: its keys count as meant for this node.
 """
 from __future__ import annotations
 
 import math
+import os
+import re
+import sys
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
@@ -16,14 +31,107 @@ from rclpy.parameter import Parameter
 
 from .node_runner import StartupError
 
+# keys rclpy itself declares on every node
+ALWAYS_KNOWN = frozenset({'use_sim_time', 'start_type_description_service'})
+# ros2 launch writes a node's own <param> entries to a temporary file keyed /** (launch_ros)
+LAUNCH_PARAMS_PREFIX = 'launch_params_'
+_process_arguments: list[str] | None = None
 
-def declare_table(node, table: dict, runtime=frozenset()) -> dict:
-    """Declare every parameter of `table` on `node`; name -> value."""
+
+def set_process_arguments(argv) -> None:
+    """The arguments rclpy.init was given (None: sys.argv); their --params-file files are
+    read to tell a node's own sections from shared ones."""
+    global _process_arguments
+    _process_arguments = None if argv is None else list(argv)
+
+
+def params_files(argv) -> list[str]:
+    """The files of every `--params-file FILE` inside `--ros-args` blocks of `argv`."""
+    files, in_ros_args, argv = [], False, list(argv)
+    for k, arg in enumerate(argv):
+        if arg == '--ros-args':
+            in_ros_args = True
+        elif arg == '--':
+            in_ros_args = False
+        elif in_ros_args and arg == '--params-file' and k + 1 < len(argv):
+            files.append(argv[k + 1])
+    return files
+
+
+def section_matches(section: str, fully_qualified_name: str) -> bool:
+    """Whether a parameter file's section key (a node name, `*` one token, `/**` any number
+    of tokens, as rcl matches them) applies to the node `fully_qualified_name`."""
+    tokens = section.strip('/').split('/')
+    pattern = ''.join('(?:/[^/]+)*' if token == '**'
+                      else '/' + re.escape(token).replace(r'\*', '[^/]*')
+                      for token in tokens)
+    return re.fullmatch(pattern, fully_qualified_name) is not None
+
+
+def is_shared_section(section: str) -> bool:
+    """A section whose last token is a wildcard (`/**`, `/ns1/*`) names no node: shared."""
+    return '*' in section.strip('/').split('/')[-1]
+
+
+def override_sources(node, argv=None) -> dict[str, set]:
+    """key -> {'own', 'shared'}: the kinds of the matching --params-file sections that set it."""
+    import yaml
+    argv = (_process_arguments if _process_arguments is not None else sys.argv) \
+        if argv is None else argv
+    fqn = node.get_fully_qualified_name()
+    sources: dict[str, set] = {}
+    for path in params_files(argv):
+        try:
+            with open(path, encoding='utf-8') as handle:
+                document = yaml.safe_load(handle) or {}
+        except (OSError, yaml.YAMLError):
+            continue      # rcl read it already (or refused it): nothing more to learn here
+        if not isinstance(document, dict):
+            continue
+        own_file = os.path.basename(path).startswith(LAUNCH_PARAMS_PREFIX)
+        for section, body in document.items():
+            if not isinstance(section, str) or not section_matches(section, fqn):
+                continue
+            keys = (body or {}).get('ros__parameters') if isinstance(body, dict) else None
+            kind = 'shared' if is_shared_section(section) and not own_file else 'own'
+            for key in _flat_keys(keys if isinstance(keys, dict) else {}):
+                sources.setdefault(key, set()).add(kind)
+    return sources
+
+
+def _flat_keys(tree: dict, prefix: str = '') -> list[str]:
+    """Parameter names of a ros__parameters mapping (nested mappings: dotted names)."""
+    out = []
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        out += _flat_keys(value, name + '.') if isinstance(value, dict) else [name]
+    return out
+
+
+def check_unknown_overrides(node, known, argv=None) -> list[str]:
+    """StartupError naming the first key not in `known` that was meant for this node (module
+    docstring); the keys that came only from shared sections are ignored, with one info
+    line. Returns the ignored keys."""
     overrides = getattr(node, '_parameter_overrides', {})
-    unknown = sorted(set(overrides) - set(table) - {'use_sim_time'})
-    if unknown:
-        raise StartupError(f"parameter '{unknown[0]}': unknown (a typo?); known: "
-                           + ', '.join(table))
+    unknown = sorted(set(overrides) - set(known) - ALWAYS_KNOWN)
+    if not unknown:
+        return []
+    sources = override_sources(node, argv)
+    meant = [key for key in unknown if sources.get(key, {'own'}) != {'shared'}]
+    if meant:
+        raise StartupError(f"parameter '{meant[0]}': unknown (a typo?); known: "
+                           + ', '.join(k for k in known if k not in ALWAYS_KNOWN))
+    node.get_logger().info(
+        f'ignored {len(unknown)} key(s) of a shared (wildcard) parameter section, not '
+        f'parameters of this node: {", ".join(unknown)}')
+    return unknown
+
+
+def declare_table(node, table: dict, runtime=frozenset(), also_known=()) -> dict:
+    """Declare every parameter of `table` on `node`; name -> value. `also_known`: keys the
+    node declares itself (not refused as unknown)."""
+    overrides = getattr(node, '_parameter_overrides', {})
+    check_unknown_overrides(node, [*table, *also_known])
     values = {}
     for name, (default, description, bounds) in table.items():
         descriptor = ParameterDescriptor(description=description,

@@ -32,7 +32,8 @@ from rclpy.signals import SignalHandlerOptions
 from cdpm_twin.bag_io.qos import make_qos
 from cdpm_twin.bag_io.reader import message_class
 from cdpm_twin.bag_io.writer import BagExistsError, BagWriter
-from .node_runner import use_participant_profile
+from .node_runner import StartupError, use_participant_profile
+from .parameters import check_unknown_overrides, set_process_arguments
 
 #: Every topic of the twin's contract (root namespace).
 DEFAULT_TOPICS = [
@@ -196,6 +197,9 @@ class Recorder(Node):
             ('compression', S, 'MCAP chunk compression: none, zstd or lz4', {}),
             ('executor', S, 'single (SingleThreadedExecutor) or events (EventsExecutor)', {}),
         ]
+        # a key the recorder does not know stops it, unless it comes from a shared /**
+        # section (nodes/parameters.py)
+        check_unknown_overrides(self, [entry[0] for entry in spec])
         values = {}
         for name, ptype, text, rng in spec:
             self.declare_parameter(name, d[name], desc(text, ptype, **rng))
@@ -279,6 +283,7 @@ def main(args: Optional[List[str]] = None) -> int:
     argv = sys.argv if args is None else args
     # Own signal handling: the bag must be closed in the main flow, not torn down by rclpy.
     use_participant_profile()   # a 1 s DDS lease: peers notice this process die
+    set_process_arguments(argv)
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     stop = {'signal': None}
 
@@ -296,7 +301,7 @@ def main(args: Optional[List[str]] = None) -> int:
     try:
         try:
             node = Recorder()
-        except (BagExistsError, ValueError) as exc:
+        except (BagExistsError, ValueError, StartupError) as exc:
             print(f'recorder: {exc}', file=sys.stderr)
             return 2
         executor = _make_executor(node.executor_kind, node.context)

@@ -54,7 +54,9 @@ import rclpy
 from rclpy.event_handler import QoSSubscriptionEventType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -75,7 +77,7 @@ from ..model.manipulator import ManipulatorFileError, load_manipulator, package_
 from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .gate_state import (ACTIVE, GATE_STATE_PERIOD_S, GATE_STATE_QOS, GATE_STATE_TOPIC,
-                         HOLDING, NOT_READY, START_POSE_UNKNOWN, STREAM_STALE, gate_state_message,
+                         HOLDING, INACTIVE, NOT_READY, START_POSE_UNKNOWN, STREAM_STALE, gate_state_message,
                          gid_hex)
 from .kernel_readiness import KernelReadiness
 from .markers import safety_markers
@@ -86,8 +88,8 @@ from .messages import (REJECTION_TOPIC, MalformedCommand, actuator_names, client
                        parse_setpoints, screen_joint_state, setpoint_message, stamp_text)
 
 NODE_NAME = 'safety_monitor'
-VERDICT_NAME = 'cdpm_twin/safety_monitor'
-STATUS_PREFIX = 'cdpm_twin/safety_monitor: '
+# verdicts are named by the monitor's fully qualified node name ('/ns1/safety_monitor'), its
+# /diagnostics statuses '<that name>: <status>' ('/ns1/safety_monitor: collision')
 APPROVED_TOPIC = 'approved_setpoints'
 
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
@@ -133,6 +135,8 @@ PARAMETERS = {
                      'numbers) when there is no measured state and no valid state file; '
                      'default empty: none', None),
 }
+AUTOSTART_DESCRIPTION = ('Configure and activate at start-up (one command, as before the '
+                         'lifecycle); false: start unconfigured and wait for change_state')
 RATE_WINDOW_S = 1.0
 CHECKED_STAMPS_KEPT = 100_000     # 100 s of a 1 kHz stream
 FOREIGN_REPORT_S = 10.0           # a short-lived rogue publisher stays reported this long
@@ -316,13 +320,103 @@ class StateRecordWriter:
             self._fd = None
 
 
-class SafetyMonitor(Node):
-    """Checks every pose_to_check and publishes approved_setpoints only for safe poses."""
+class SafetyMonitor(LifecycleNode):
+    """Checks every pose_to_check and publishes approved_setpoints only for safe poses, while
+    active (a managed node: msg_docs/safety_monitor.md, lifecycle)."""
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        self._active = False                 # checking and approving (lifecycle state active)
+        self._lifecycle_label = 'unconfigured'
+        self._configured = False
+        self._configure_error = ''           # why the last configure failed (names the key)
+        self._table_values: dict | None = None
+        self._table_error: StartupError | None = None
+        self._status_prefix = self.get_fully_qualified_name() + ': '
         self.add_on_set_parameters_callback(self._refuse_parameter_change)
+        try:
+            self._autostart = self.declare_parameter(
+                'autostart', True, ParameterDescriptor(description=AUTOSTART_DESCRIPTION,
+                                                       read_only=True)).value
+        except ParameterException as error:
+            raise StartupError(f"parameter 'autostart': {error}") from None
+        if not isinstance(self._autostart, bool):
+            raise StartupError(f"parameter 'autostart': expected true or false, got "
+                               f'{self._autostart!r}')
+        if not self._autostart:
+            self.get_logger().info(
+                f'unconfigured (autostart false): configure and activate with '
+                f'{self.get_fully_qualified_name()}/change_state')
+            return
+        # autostart: configure and activate now; a bad parameter stops start-up (exit 2)
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise StartupError(self._configure_error or 'configure failed')
+        if self.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+            raise StartupError('activate failed')
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load and validate the parameters, the manipulator and the thresholds, load (or
+        start compiling) the kernels, create the topics: -> inactive. FAILURE (back to
+        unconfigured, the log names the key) on a bad parameter."""
+        try:
+            self._configure()
+        except StartupError as error:
+            self._configure_error = str(error)
+            if not self._autostart:     # with autostart the start-up line says it (exit 2)
+                self.get_logger().error(f'configure failed: {error}')
+            return TransitionCallbackReturn.FAILURE
+        self._configured, self._lifecycle_label = True, 'inactive'
+        if not self._autostart:    # (with autostart, activate follows at once)
+            self._publish_gate_state()
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Check commands and approve the safe ones from now on."""
+        result = super().on_activate(state)     # enables the approved_* publishers
+        self._active, self._lifecycle_label = True, 'active'
+        self._publish_gate_state()
+        self.get_logger().info('active: checking commands')
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop approving: the hold goes out (last approved positions, zero velocity)."""
+        self._stop_approving('deactivate', 'inactive')
+        return super().on_deactivate(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop approving for good (the hold goes out if the monitor was active)."""
+        if self._configured:
+            self._stop_approving('shutdown', 'finalized')
+        return super().on_shutdown(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Refused: the parameters are read-only, so a new configuration is a new process
+        (and tearing the topics down would leave drivers with no gate_state to follow)."""
+        self.get_logger().error('cleanup refused: the parameters are read-only; for a new '
+                                'configuration shut the monitor down and start it again')
+        return TransitionCallbackReturn.FAILURE
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """An error in a transition (a bug): stop approving, go to finalized."""
+        self.get_logger().error(f'error in a lifecycle transition from {state.label}: '
+                                'nothing is approved any more')
+        if self._configured:
+            self._stop_approving('error', 'finalized')
+        return TransitionCallbackReturn.FAILURE
+
+    def _stop_approving(self, why: str, label: str) -> None:
+        """Leave active: the hold (while the approved_* publishers are still enabled), then
+        gate_state `inactive`."""
+        if self._active:
+            self._publish_hold(why)
+        self._active, self._lifecycle_label = False, label
+        self._publish_gate_state()
+        self.get_logger().info(f'{label}: nothing is checked or approved')
+
+    def _configure(self) -> None:
+        """What configure does (the monitor's whole set-up; StartupError names a bad key)."""
+        self._declare_parameters()
         self._checker = CommandChecker(self._manipulator, self._thresholds)
         # from the cache: loaded here, before subscribing (the first command is not slow);
         # cold: compiled in the background while every command is vetoed as not ready
@@ -358,7 +452,7 @@ class SafetyMonitor(Node):
         self._approved_gid = ''
         self._checked_stamps = RecentSet(CHECKED_STAMPS_KEPT)   # stamps that got a verdict
         self._verdict_key_values: dict = {}
-        self._verdict_msg = DiagnosticStatus(name=VERDICT_NAME,
+        self._verdict_msg = DiagnosticStatus(name=self.get_fully_qualified_name(),
                                              hardware_id=self._manipulator.name)
         self._foreign_matches = 0                      # other writers ever on approved_setpoints
         self._last_foreign_time = -math.inf
@@ -380,7 +474,10 @@ class SafetyMonitor(Node):
         self._last_signature = None
         self._last_diagnostics_time = -math.inf
 
-        self._approved_pub = self.create_publisher(JointState, APPROVED_TOPIC, STREAM_QOS)
+        # lifecycle publishers: enabled only while active (a second guard besides
+        # self._active: nothing reaches a driver from an inactive monitor but the hold)
+        self._approved_pub = self.create_lifecycle_publisher(JointState, APPROVED_TOPIC,
+                                                             STREAM_QOS)
         self._verdict_pub = self.create_publisher(DiagnosticStatus, 'verdict', VERDICT_QOS)
         self._clearances_pub = self.create_publisher(JointState, 'clearances', STREAM_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
@@ -395,10 +492,10 @@ class SafetyMonitor(Node):
         self._tracking_pub = self.create_publisher(JointState, 'tracking_error', STREAM_QOS)
         # the approved setpoints (and the holds) in the types ros2_control drivers take,
         # each built only while subscribed (msg_docs/topics.md, driver-facing outputs)
-        self._trajectory_pub = self.create_publisher(JointTrajectory, 'approved_trajectory',
-                                                     STREAM_QOS)
-        self._positions_pub = self.create_publisher(Float64MultiArray, 'approved_positions',
-                                                    STREAM_QOS)
+        self._trajectory_pub = self.create_lifecycle_publisher(
+            JointTrajectory, 'approved_trajectory', STREAM_QOS)
+        self._positions_pub = self.create_lifecycle_publisher(
+            Float64MultiArray, 'approved_positions', STREAM_QOS)
         self._driver_subscribers = (0, 0)      # matched subscriptions, refreshed by the timer
         self._approved_gid = self._own_publisher_gid()
         self._publisher_watch = PublisherWatch(self, APPROVED_TOPIC)
@@ -428,7 +525,17 @@ class SafetyMonitor(Node):
 
     # -- parameters ----------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
-        values = declare_table(self, PARAMETERS)
+        # declared once (a second configure after a failed one finds them declared: the same
+        # read-only values, the same verdict on them); the files they name are read again
+        if self._table_error is not None:
+            raise self._table_error
+        if self._table_values is None:
+            try:
+                self._table_values = declare_table(self, PARAMETERS, also_known=('autostart',))
+            except StartupError as error:
+                self._table_error = error
+                raise
+        values = self._table_values
         self._manipulator_file = (values['manipulator_file']
                                   or package_share_path('params', 'thesis_manipulator.yaml'))
         try:
@@ -510,7 +617,8 @@ class SafetyMonitor(Node):
         self._state_write_max_us = max(self._state_write_max_us, elapsed_us)
 
     def destroy_node(self):
-        self._publisher_watch.destroy()
+        if hasattr(self, '_publisher_watch'):      # configured
+            self._publisher_watch.destroy()
         return super().destroy_node()
 
     def _warm_up_kernels(self) -> None:
@@ -521,7 +629,11 @@ class SafetyMonitor(Node):
 
     def _refuse_parameter_change(self, parameters) -> SetParametersResult:
         # Reached only if a read-only descriptor was bypassed: a second, explicit refusal.
-        names = ', '.join(p.name for p in parameters)
+        # (Declarations pass: configure declares the table after this callback is added.)
+        changed = [p for p in parameters if self.has_parameter(p.name)]
+        if not changed:
+            return SetParametersResult(successful=True)
+        names = ', '.join(p.name for p in changed)
         return SetParametersResult(
             successful=False,
             reason=f'safety monitor parameters ({names}) are fixed at start-up; restart the '
@@ -545,11 +657,14 @@ class SafetyMonitor(Node):
         except MalformedCommand as error:
             self._reject('pose_to_check', stamp_text(msg.header.stamp), error.reason)
             return
+        stamp_msg, stamp = command.stamp_msg(), stamp_text(command.stamp)
+        self._checked_stamps.add(stamp)
+        if not self._active:
+            self._veto_inactive(stamp)
+            return
         now = time.monotonic()
         self._last_check_time = now
         self._arrivals.append(now)
-        stamp_msg, stamp = command.stamp_msg(), stamp_text(command.stamp)
-        self._checked_stamps.add(stamp)
         report, reasons, approved = None, [], None
         try:
             if not self._kernels.ready:
@@ -639,6 +754,18 @@ class SafetyMonitor(Node):
         self._publish_diagnostics(only_on_change=True)
         self._publish_gate_state(only_on_change=True)
 
+    def _veto_inactive(self, stamp: str) -> None:
+        """The verdict of a command that reaches an inactive monitor: veto 'inactive',
+        unchecked, nothing approved, nothing published on approved_setpoints."""
+        message = (f'inactive: the monitor is {self._lifecycle_label} (lifecycle); nothing is '
+                   'checked or approved until it is activated')
+        self._counts['vetoed'] += 1
+        self._counts['vetoed_inactive'] += 1
+        self._publish_verdict(DiagnosticStatus.ERROR, f'veto: {message}', {
+            'stamp': stamp, 'topic': 'pose_to_check', 'criteria': 'inactive',
+            'reason_1.criterion': 'inactive', 'reason_1.message': message})
+        self._publish_diagnostics(only_on_change=True)
+
     # -- the measured state --------------------------------------------------------------------
     def _on_measured(self, msg: JointState) -> None:
         try:
@@ -695,7 +822,7 @@ class SafetyMonitor(Node):
         else:
             level, text = DiagnosticStatus.ERROR, f'forward kinematics: {fk.status}'
         self._measured_verdict_pub.publish(DiagnosticStatus(
-            level=level, name=VERDICT_NAME + ': measured state', message=text,
+            level=level, name=self._status_prefix + 'measured state', message=text,
             hardware_id=self._manipulator.name, values=key_values(values)))
         if self._last_approved_msg is not None:
             error = np.asarray(self._last_approved_msg.position) - sample.positions_m
@@ -741,6 +868,9 @@ class SafetyMonitor(Node):
             self._positions_pub.publish(Float64MultiArray(data=list(setpoints.position)))
 
     def _gate_state(self, now: float) -> tuple[str, str]:
+        if not self._active:
+            return INACTIVE, (f'lifecycle state {self._lifecycle_label}: nothing is checked '
+                              'or approved')
         if not self._kernels.ready:
             return NOT_READY, self._kernels.message()
         if self._checker.last_approved_pose is None and self._measured.fresh(now) is None:
@@ -902,7 +1032,8 @@ class SafetyMonitor(Node):
         ok, warn, error = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
         def status(name, level, message, values):
-            return DiagnosticStatus(level=level, name=STATUS_PREFIX + name, message=message,
+            return DiagnosticStatus(level=level, name=self._status_prefix + name,
+                                    message=message,
                                     hardware_id=hw, values=key_values(values))
 
         kernel_level = {'ready': ok, 'compiling': warn}.get(self._kernels.state, error)
@@ -1030,7 +1161,8 @@ class SafetyMonitor(Node):
             'age_s': '' if sample is None else now - sample.received_s,
             'fk_status': '' if sample is None else sample.fk.status,
             'residual_max_m': '' if sample is None else sample.fk.residual_max_m}))
-        out.append(status('gate', {ACTIVE: ok, HOLDING: warn, STREAM_STALE: warn}.get(
+        out.append(status('gate', {ACTIVE: ok, HOLDING: warn, STREAM_STALE: warn,
+                                   INACTIVE: warn}.get(
             gate, error), f'{gate}: {gate_reason}' if gate_reason else gate, {
             'state': gate, 'approvals': self._approvals, 'holds': self._holds,
             'approved_publisher_gid': self._approved_gid}))
