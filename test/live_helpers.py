@@ -61,7 +61,16 @@ def spawn_node(module: str, params_file, log_path: str, domain_id: int | None = 
     command = node_command(module, params_file) + list(extra_args)
     if commission and module in ('safety_monitor', 'twin_container') and \
             not any(str(a).startswith('state_file:=') for a in extra_args):
-        command += commissioning_args(log_path)
+        words = commissioning_args(log_path)
+        if module == 'twin_container':
+            # the monitor's parameters, not the kinematics node's (which refuses keys it
+            # does not know): --node-param, before --ros-args, as bringup --composed does
+            words = [w for pair in zip(words[::2], words[1::2])
+                     for w in ('--node-param', f'safety_monitor:{pair[1]}')]
+            at = command.index('--ros-args')
+            command[at:at] = words
+        else:
+            command += words
     proc = subprocess.Popen(command, cwd=REPO_ROOT, env=node_env(domain_id), stdout=log,
                             stderr=subprocess.STDOUT)
     proc.log_path = log_path

@@ -46,8 +46,8 @@ for _path in (REPO_ROOT, TEST_DIR):
 IK_TOLERANCE_M = 1e-12
 STREAM_BASE_SEC = 100_000
 LONG = os.environ.get('CDPM_TWIN_LONG') == '1'
-MONITOR_STATUS = 'cdpm_twin/safety_monitor: '
-KINEMATICS_STATUS = 'cdpm_twin/kinematics_node: commands'
+MONITOR_STATUS = '/safety_monitor: '
+KINEMATICS_STATUS = '/kinematics_node: commands'
 
 
 def module_domain(k: int) -> int:

@@ -201,7 +201,7 @@ def test_bad_command_is_rejected_with_its_reason(twin, index):
     assert expected in verdict.message
     values = verdict_values(verdict)
     assert values['topic'] == topic and expected in values['reason']
-    assert verdict.name == 'cdpm_twin/safety_monitor'
+    assert verdict.name == '/safety_monitor'
     twin.assert_alive()
 
 
@@ -210,12 +210,12 @@ def test_rejections_are_counted_and_nothing_is_approved(twin):
              for t in ('pose_command', 'pose_command_6dof', 'pose_to_check', REJECTION_TOPIC)}
     since = time.monotonic()
     monitor = status_values(twin.probe.wait_status(
-        'cdpm_twin/safety_monitor: verdicts', lambda s: True, timeout=3.0, since=since))
+        '/safety_monitor: verdicts', lambda s: True, timeout=3.0, since=since))
     assert int(monitor['rejected']) == len(BAD_COMMANDS)
     for topic, n in count.items():
         assert int(monitor[f'rejected_{topic}']) == n
     kinematics = status_values(twin.probe.wait_status(
-        'cdpm_twin/kinematics_node: commands', lambda s: True, timeout=3.0, since=since))
+        '/kinematics_node: commands', lambda s: True, timeout=3.0, since=since))
     assert int(kinematics['dropped_pose_command']) == count['pose_command']
     assert int(kinematics['dropped_pose_command_6dof']) == count['pose_command_6dof']
     # one notice per command the kinematics node dropped, plus the forged ones
@@ -287,7 +287,7 @@ def test_kinematics_default_stroke_is_settable_within_its_range(twin):
 
 
 def test_second_publisher_on_approved_setpoints_is_reported(twin):
-    name = 'cdpm_twin/safety_monitor: approved_setpoints publishers'
+    name = '/safety_monitor: approved_setpoints publishers'
     rogue = twin.probe.node.create_publisher(JointState, 'approved_setpoints', 10)
     try:
         status = twin.probe.wait_status(name, lambda s: s.level == s.ERROR, timeout=5.0,

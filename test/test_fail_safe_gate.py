@@ -255,10 +255,10 @@ def test_a_forged_rejection_notice_cannot_overwrite_a_verdict(probe, tmp_path):
                    what='the monitor subscribing to rejected_commands')
         count = len(probe.verdicts)
         rejected_before = int(verdict_values(probe.wait_status(
-            'cdpm_twin/safety_monitor: verdicts', lambda s: True))['rejected'])   # the pings
+            '/safety_monitor: verdicts', lambda s: True))['rejected'])   # the pings
         probe.rejection_pub.publish(rejection_notice('pose_command', (80, 0), 'forged',
                                                      MANIP.name))
-        status = probe.wait_status('cdpm_twin/safety_monitor: verdicts', lambda s: int(
+        status = probe.wait_status('/safety_monitor: verdicts', lambda s: int(
             verdict_values(s).get('rejection_notices_for_checked_commands', 0)) >= 1,
             timeout=5.0)
         assert int(verdict_values(status)['rejected']) == rejected_before
@@ -277,7 +277,7 @@ def test_kinematics_node_reports_a_killed_monitor_within_a_second(probe, tmp_pat
     log.close()
     monitor = Monitor(tmp_path, tmp_path / 'state', probe.domain,
                       ['-p', 'initial_pose:=[5.0, 5.0, 5.0, 0.0, 0.0, 0.0, 4.0]'])
-    name = 'cdpm_twin/kinematics_node: commands'
+    name = '/kinematics_node: commands'
     try:
         wait_monitor(probe)
         probe.wait_status(name, lambda s: verdict_values(s)['monitor_alive'] == 'True'

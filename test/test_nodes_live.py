@@ -106,7 +106,7 @@ def test_trajectory_d_first_veto_at_step_28(twin):
     v28 = verdicts[28]
     values = verdict_values(v28)
     assert v28.message.startswith('veto: self-collision')
-    assert v28.name == 'cdpm_twin/safety_monitor' and v28.hardware_id == MANIP.name
+    assert v28.name == '/safety_monitor' and v28.hardware_id == MANIP.name
     for pair in ('cable_1/cable_5', 'cable_4/cable_8'):
         assert pair in v28.message
         assert float(values[f'reason_1.pairs.{pair}']) < 0
@@ -183,9 +183,9 @@ def test_trajectory_a_burst_all_approved(twin):
     # check latency as the monitor measured it, from /diagnostics
     since = time.monotonic()
     latency = status_values(twin.probe.wait_status(
-        'cdpm_twin/safety_monitor: check latency', lambda s: True, timeout=3.0, since=since))
+        '/safety_monitor: check latency', lambda s: True, timeout=3.0, since=since))
     counts = status_values(twin.probe.wait_status(
-        'cdpm_twin/safety_monitor: verdicts', lambda s: True, timeout=3.0, since=since))
+        '/safety_monitor: verdicts', lambda s: True, timeout=3.0, since=since))
     thresholds = load_thresholds(params_path('safety_monitor.yaml'))
     unsafe = sum(int(np.sum(~check_poses(MANIP, poses_of(n), thresholds).safe)) for n in 'db')
     assert unsafe == 65 + 76
@@ -200,7 +200,7 @@ def test_trajectory_a_burst_all_approved(twin):
 
 
 def test_diagnostics_report_the_stream_and_go_stale(twin):
-    name = 'cdpm_twin/safety_monitor: command stream'
+    name = '/safety_monitor: command stream'
     since = time.monotonic()
     for step in range(1, 21):
         pose = poses_of('a')[step - 1]
@@ -216,14 +216,14 @@ def test_diagnostics_report_the_stream_and_go_stale(twin):
     statuses = {s.name for _, a in twin.probe.diagnostics for s in a.status}
     for part in ('collision', 'singularity', 'limits', 'command stream', 'check latency',
                  'verdicts', 'approved_setpoints publishers', 'outputs'):
-        assert f'cdpm_twin/safety_monitor: {part}' in statuses
+        assert f'/safety_monitor: {part}' in statuses
     # the monitor's matched subscriptions per output, as the graph counts them
     topics = ('approved_setpoints', 'verdict', 'clearances', 'markers')
 
     def matches_graph(status):
         counts = status_values(status)
         return all(int(counts[t]) == twin.probe.node.count_subscribers(t) for t in topics)
-    outputs = twin.probe.wait_status('cdpm_twin/safety_monitor: outputs', matches_graph,
+    outputs = twin.probe.wait_status('/safety_monitor: outputs', matches_graph,
                                      timeout=5.0, since=time.monotonic())
     assert int(status_values(outputs)['verdict']) >= 1     # at least the probe's
 

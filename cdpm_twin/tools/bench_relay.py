@@ -227,7 +227,7 @@ def _twin_topic_messages():
     pose6 = PoseStamped()
     pose6.header.frame_id = 'world'
     pose6.pose.orientation.w = 1.0
-    status = DiagnosticStatus(level=DiagnosticStatus.OK, name='cdpm_twin/safety_monitor',
+    status = DiagnosticStatus(level=DiagnosticStatus.OK, name='/safety_monitor',
                               message='approved',
                               values=[KeyValue(key=f'k{i}', value='0.0') for i in range(6)])
     diagnostics = DiagnosticArray(status=[status] * 5)

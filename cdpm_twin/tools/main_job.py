@@ -36,8 +36,10 @@ from ..model.manipulator import package_share_path  # noqa: E402
 from ..model.trajectory import THESIS_TRAJECTORY_NAMES  # noqa: E402
 
 STAMP_KEY = 'stamp'   # the verdict's KeyValue with the command stamp 'sec.nanosec'
-MONITOR_OUTPUTS_STATUS = 'cdpm_twin/safety_monitor: outputs'   # msg_docs/topics.md
-KINEMATICS_STATUS = 'cdpm_twin/kinematics_node: commands'        # msg_docs/topics.md
+# /diagnostics statuses are named '<fully qualified node name>: <status>' (msg_docs/topics.md);
+# the main job's nodes share the suite's namespace (the root unless remapped)
+MONITOR_OUTPUTS_STATUS = '/safety_monitor: outputs'
+KINEMATICS_STATUS = '/kinematics_node: commands'
 
 
 def stamp_ns(stamp) -> int:
