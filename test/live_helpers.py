@@ -137,7 +137,8 @@ def wait_until(predicate, timeout: float, period: float = 0.01, what: str = 'con
 class Probe:
     """The test process's node: publishes commands, records what the twin publishes."""
 
-    def __init__(self, name: str = 'test_probe', domain_id: int | None = None):
+    def __init__(self, name: str = 'test_probe', domain_id: int | None = None,
+                 namespace: str | None = None):
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from geometry_msgs.msg import PoseStamped
@@ -152,7 +153,8 @@ class Probe:
 
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node(name, context=self.context)
+        # in `namespace`, the relative topics are that suite's (/diagnostics is absolute)
+        self.node = rclpy.create_node(name, context=self.context, namespace=namespace)
         self.lock = threading.Condition()
         self.verdicts = []
         self.clearances = []
