@@ -29,6 +29,7 @@ setup(
         *tree('msg_docs'),
         *tree('bags'),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.xml')),
+        ('share/' + PACKAGE + '/rviz', glob('rviz/*.rviz')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -13,6 +13,7 @@
     diagnostics_period_s: 0.5       # /diagnostics at least this often [s], in [0.05, 1]
     marker_period_s: 0.1            # markers at most this often [s]; 0 disables them
     marker_worst_pairs: 3           # closest-distance segments drawn for this many worst pairs, in [0, 84]
+    marker_lifetime_s: 0.5          # markers expire after this [s] (>= marker_period_s): no stale markers in RViz
     state_file: ""                  # last approved pose kept here across restarts; empty: the per-user default (msg_docs/safety_monitor.md)
     # initial_pose: [5.0, 5.0, 4.2, 0.0, 0.0, 0.0, 3.0]  # commissioning: the pose the machine is in, when there is no measured state and no valid state file (default: none)
     measured_state_timeout_s: 0.25  # a measured joint state older than this is not where the robot is [s]

@@ -1,4 +1,4 @@
-# A parameter file shared by every node of a suite (msg_docs/parameters.md, shared files):
+# A parameter file shared by every node of a suite (msg_docs/launch.md, shared parameter files):
 #   ros2 run cdpm_twin bringup --ros-args --params-file params/suite.yaml
 #   ros2 launch cdpm_twin cdpm_twin.launch.xml  (each node: <param from=".../suite.yaml"/>)
 # The /** section reaches every node in every namespace. A node takes the keys it knows and

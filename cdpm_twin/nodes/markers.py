@@ -32,8 +32,14 @@ def clearance_colour(clearance_m: float, green_at_m: float = GREEN_CLEARANCE_M) 
                      a=1.0)
 
 
+def lifetime_duration(lifetime_s: float) -> Duration:
+    """A marker's lifetime [s] as a Duration (0: forever, which RViz keeps until replaced)."""
+    seconds = max(0.0, float(lifetime_s))
+    return Duration(sec=int(seconds), nanosec=int(round((seconds % 1.0) * 1e9)) % 1_000_000_000)
+
+
 def _line_list(ns: str, frame_id: str, stamp: Time, segments: np.ndarray, width_m: float,
-               colour=None, colours=None) -> Marker:
+               colour=None, colours=None, lifetime: Duration | None = None) -> Marker:
     marker = Marker()
     marker.header.frame_id = frame_id
     marker.header.stamp = stamp
@@ -43,7 +49,7 @@ def _line_list(ns: str, frame_id: str, stamp: Time, segments: np.ndarray, width_
     marker.action = Marker.ADD
     marker.pose.orientation.w = 1.0
     marker.scale.x = float(max(width_m, 0.005))
-    marker.lifetime = Duration()
+    marker.lifetime = lifetime if lifetime is not None else Duration()
     marker.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
                      for p in segments.reshape(-1, 3)]
     if colours is not None:
@@ -55,7 +61,7 @@ def _line_list(ns: str, frame_id: str, stamp: Time, segments: np.ndarray, width_
 
 
 def safety_markers(manipulator: Manipulator, pose, clearance_m, frame_id: str, stamp: Time,
-                   worst_pairs: int = 3) -> MarkerArray:
+                   worst_pairs: int = 3, lifetime_s: float = 0.0) -> MarkerArray:
     """Markers of one pose X (7,) whose pair clearances (n_pairs,) m, `collision_model`
     order, are `clearance_m`.
 
@@ -63,7 +69,9 @@ def safety_markers(manipulator: Manipulator, pose, clearance_m, frame_id: str, s
     ns 'platform': the platform segments of both bodies; ns 'column': the prismatic column;
     ns 'closest': LINE_LIST from closest point to closest point of the `worst_pairs` pairs
     with the smallest clearance, coloured by that clearance; ns 'closest_labels': their names.
+    Every marker expires after `lifetime_s` (0: never), so a stopped monitor's markers go.
     """
+    lifetime = lifetime_duration(lifetime_s)
     manip = manipulator
     model = collision_model(manip)
     m = manip.cable_count
@@ -79,18 +87,22 @@ def safety_markers(manipulator: Manipulator, pose, clearance_m, frame_id: str, s
     out = MarkerArray()
     out.markers.append(_line_list('cables', frame_id, stamp, segments[:m],
                                   2 * manip.radius_cable_m,
-                                  colours=[clearance_colour(e) for e in per_cable]))
+                                  colours=[clearance_colour(e) for e in per_cable],
+                                  lifetime=lifetime))
     out.markers.append(_line_list('platform', frame_id, stamp, segments[m:-1],
-                                  2 * manip.radius_platform_m, colour=PLATFORM_COLOUR))
+                                  2 * manip.radius_platform_m, colour=PLATFORM_COLOUR,
+                                  lifetime=lifetime))
     out.markers.append(_line_list('column', frame_id, stamp, segments[-1:],
-                                  2 * manip.radius_column_m, colour=COLUMN_COLOUR))
+                                  2 * manip.radius_column_m, colour=COLUMN_COLOUR,
+                                  lifetime=lifetime))
     worst = np.argsort(eps, kind='stable')[:max(0, worst_pairs)]
     first = segments[np.asarray(model.pair_first)[worst]]
     second = segments[np.asarray(model.pair_second)[worst]]
     prox = segment_proximity(first[:, 0], first[:, 1], second[:, 0], second[:, 1])
     closest = np.stack([prox.closest_i, prox.closest_j], axis=-2)
     out.markers.append(_line_list('closest', frame_id, stamp, closest, 0.02,
-                                  colours=[clearance_colour(eps[k]) for k in worst]))
+                                  colours=[clearance_colour(eps[k]) for k in worst],
+                                  lifetime=lifetime))
     for rank, k in enumerate(worst):
         label = Marker()
         label.header.frame_id = frame_id
@@ -106,5 +118,6 @@ def safety_markers(manipulator: Manipulator, pose, clearance_m, frame_id: str, s
         label.scale.z = 0.25
         label.color = clearance_colour(eps[k])
         label.text = f'{model.pair_names[k]}: {eps[k]:.3f} m'
+        label.lifetime = lifetime
         out.markers.append(label)
     return out

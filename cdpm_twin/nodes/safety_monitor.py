@@ -61,7 +61,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from builtin_interfaces.msg import Duration, Time
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from rclpy.qos import qos_profile_system_default
 from sensor_msgs.msg import JointState
@@ -72,6 +72,7 @@ from ..model.collision import collision_model
 from ..model.command_check import CommandChecker, CommandVerdict
 from ..model.measured_state import MeasuredState
 from ..model.pose import POSE_NAMES
+from ..model.robot_description import urdf_description
 from ..model.rate_limits import ApprovedMotion, RateLimits
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.safety import thresholds_from_parameters
@@ -102,6 +103,11 @@ DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE)
 MARKER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                         reliability=ReliabilityPolicy.RELIABLE)
+# the URDF of the manipulator (std_msgs/String), latched as robot_state_publisher publishes it
+DESCRIPTION_TOPIC = 'robot_description'
+DESCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 THRESHOLDS = ('clearance_min_m', 'sigma_min_threshold', 'force_closure_margin_min')
 # name: (default, description, (min, max) or None). Every parameter is read-only.
@@ -119,6 +125,9 @@ PARAMETERS = {
     'marker_period_s': (0.1, 'Markers at most this often [s]; 0 disables them', (0.0, 60.0)),
     'marker_worst_pairs': (3, 'Closest-distance segments drawn for this many worst pairs',
                            (0, 84)),
+    'marker_lifetime_s': (0.5, 'Markers expire after this [s] (at least marker_period_s), '
+                          'so that a stopped monitor leaves no stale markers in RViz',
+                          (0.001, 3600.0)),
     'state_file': ('', 'Last approved pose kept here (replaced atomically before each '
                    'approval) and read at start-up; empty: the per-user default '
                    '($XDG_STATE_HOME or ~/.local/state)/cdpm_twin/<node name>.json', None),
@@ -483,6 +492,11 @@ class SafetyMonitor(LifecycleNode):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics',
                                                       DIAGNOSTICS_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, 'markers', MARKER_QOS)
+        # the geometry for RViz's RobotModel, once, latched (a late viewer gets it)
+        self._description_pub = self.create_publisher(String, DESCRIPTION_TOPIC,
+                                                      DESCRIPTION_QOS)
+        self._description_pub.publish(String(data=urdf_description(self._manipulator,
+                                                                   self._frame_id)))
         self._gate_pub = self.create_publisher(DiagnosticStatus, GATE_STATE_TOPIC,
                                                GATE_STATE_QOS)
         self._measured_pose_pub = self.create_publisher(JointState, 'measured_pose',
@@ -554,6 +568,11 @@ class SafetyMonitor(LifecycleNode):
         self._diagnostics_period_s = values['diagnostics_period_s']
         self._marker_period_s = values['marker_period_s']
         self._marker_worst_pairs = values['marker_worst_pairs']
+        self._marker_lifetime_s = values['marker_lifetime_s']
+        if 0.0 < self._marker_period_s and self._marker_lifetime_s < self._marker_period_s:
+            raise StartupError(f"parameter 'marker_lifetime_s': {self._marker_lifetime_s} s is "
+                               f'shorter than marker_period_s ({self._marker_period_s} s): the '
+                               'markers would blink')
         self._pair_names = list(collision_model(self._manipulator).pair_names)
         self._state_file = values['state_file'] or default_state_file(
             self.get_fully_qualified_name())
@@ -984,7 +1003,8 @@ class SafetyMonitor(LifecycleNode):
             return
         self._marker_pub.publish(safety_markers(self._manipulator, report.pose,
                                                 report.clearance_m, self._frame_id, stamp,
-                                                self._marker_worst_pairs))
+                                                self._marker_worst_pairs,
+                                                self._marker_lifetime_s))
 
     def _record_latency(self, latency_ms: float) -> None:
         self._latency_sum_ms += latency_ms
