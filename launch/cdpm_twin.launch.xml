@@ -4,7 +4,9 @@
      Usage and bringup's equivalent: msg_docs/launch.md. test/test_launch_file.py checks
      this file against bringup (SUITE_NODES, COMPOSED_SUITE, parameter files, setup.py's
      executables): change both together. Unlike bringup, launch does not supervise (no
-     recorder restarts, no stop of the suite when a gate process dies). -->
+     recorder restarts, no stop of the suite when a gate process dies). The safety monitor
+     is a managed node with autostart true (active once started); to drive its lifecycle
+     yourself, add <param name="autostart" value="false"/> to its node. -->
 <launch>
   <arg name="namespace" default="" description="namespace of every node and topic, e.g. /twin_a (empty: the root)"/>
   <arg name="params_dir" default="$(find-pkg-share cdpm_twin)/params" description="folder with safety_monitor.yaml, kinematics_node.yaml, recorder.yaml"/>

@@ -22,6 +22,8 @@ running meanwhile and afterwards. Every exit is one line with the exit code.
 kinematics node refuse keys they do not know). SIGINT/SIGTERM stop the children in reverse
 order (the recorder last, so that it closes its bag with everything the others published).
 The environment is inherited; ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
+The monitor is a managed node; bringup leaves its `autostart` true (configured and active as
+soon as it has started: msg_docs/safety_monitor.md, lifecycle).
 """
 from __future__ import annotations
 
