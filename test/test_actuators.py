@@ -47,8 +47,9 @@ def random_moves(count, seed):
 
 # Distances across both regimes (triangular below v^2/a, trapezoidal above), tiny ones,
 # exactly v^2/a, and both directions.
-CASES = [(6.0, d, 0.5, 2.0, 0.01) for d in (1e-9, 1e-6, 1e-3, 0.05, 0.125, 0.3, 1.0, 3.7,
-                                             -2.2, -0.01)] + list(random_moves(60, seed=7))
+CASES = [(6.0, d, 0.5, 2.0, 0.01)
+         for d in (1e-9, 1e-6, 1e-3, 0.05, 0.125, 0.3, 1.0, 3.7, -2.2, -0.01)]
+CASES += list(random_moves(60, seed=7))
 
 
 @pytest.mark.parametrize('start,distance,speed,accel,dt', CASES)

@@ -35,7 +35,8 @@ def recorded_outputs(bag):
             values = {kv.key: kv.value for kv in msg.values}
             if 'stamp' in values:
                 sec, _, nsec = values['stamp'].partition('.')
-                level = msg.level if isinstance(msg.level, int) else int.from_bytes(msg.level, 'little')
+                level = (msg.level if isinstance(msg.level, int)
+                         else int.from_bytes(msg.level, 'little'))
                 verdicts[int(sec) * 1_000_000_000 + int(nsec)] = (level, msg.message)
     return approved, clearances, verdicts
 
@@ -81,7 +82,8 @@ def test_replaying_a_committed_bag_reproduces_its_outputs(live, name):
         assert len(live_velocity) == len(velocity)
         assert np.allclose(live_effort, effort, rtol=0, atol=TOLERANCE, equal_nan=True)
     assert sorted(out['clearances']) == sorted(clearances)
-    worst = max(np.max(np.abs(np.subtract(out['clearances'][s], c))) for s, c in clearances.items())
+    worst = max(np.max(np.abs(np.subtract(out['clearances'][s], c)))
+                for s, c in clearances.items())
     assert worst <= TOLERANCE
     for stamp, (level, message) in verdicts.items():
         assert out['verdicts'][stamp][0] == level

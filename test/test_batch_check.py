@@ -37,7 +37,7 @@ def simd_figures(checker, poses):
 def rows_close(simd, per_pose):
     """Every field of two row arrays to 1e-12 (tensions, zeta_9, cond relative), the
     discrete fields identical."""
-    O = fast_check
+    O = fast_check  # noqa: E741 - the output arrays' module, as in the kernel's names
     relative = np.zeros(simd.shape[1], dtype=bool)
     relative[[O.O_COND, O.O_ZETA, *range(O.O_TAU, O.O_TAU + 8)]] = True
     close(simd[:, ~relative], per_pose[:, ~relative])

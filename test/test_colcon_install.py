@@ -11,7 +11,6 @@ get_package_prefix('cdpm_twin') on an AMENT_PREFIX_PATH that holds the colcon in
 <prefix>/lib/cdpm_twin/<executable>.
 """
 import os
-import shutil
 import subprocess
 import sys
 import time

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from live_helpers import Probe, verdict_values
+from live_helpers import Probe
 from test_fail_safe_gate import COMMISSION, STEP_95, Monitor, send, wait_monitor
 
 pytestmark = pytest.mark.ros
@@ -63,4 +63,3 @@ def test_trajectory_and_position_outputs_carry_the_approvals_and_the_hold(probe,
             assert list(positions.data) == list(setpoint.position)
     finally:
         monitor.stop()
-

@@ -31,7 +31,7 @@ from cdpm_twin.bag_io.recover import recover_bag
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import check_poses
 from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
-from reliability_helpers import (KINEMATICS_STATUS, MONITOR_STATUS, REPO_ROOT, LightProbe,
+from reliability_helpers import (MONITOR_STATUS, REPO_ROOT, LightProbe,
                                  approved_rows, kill9, module_domain, read_jsonl, read_log,
                                  shm_files, spawn, spawn_approved_recorder, spawn_kinematics,
                                  spawn_monitor, spawn_streamer, stale_shm_segments, stamp_key,
@@ -91,7 +91,8 @@ class Suite:
     def start_monitor(self, state=True, initial_pose=None):
         parameters = {'state_file': self.state_file} if state else {}
         if initial_pose is not None:
-            parameters['initial_pose'] = '[' + ', '.join(repr(float(v)) for v in initial_pose) + ']'
+            parameters['initial_pose'] = ('[' + ', '.join(repr(float(v)) for v in initial_pose)
+                                          + ']')
         self.monitor = spawn_monitor(os.path.join(PARAMS, 'safety_monitor.yaml'),
                                      self.log('monitor'), DOMAIN_ID, parameters)
 

@@ -1,6 +1,5 @@
 """The manipulator parameter schema: both shipped robots load; every kind of bad file stops
 loading with an error that names the key."""
-import copy
 
 import numpy as np
 import pytest

@@ -121,7 +121,7 @@ def test_d_single_step_through_the_collision_region_is_vetoed_at_first_contact(
 
 @pytest.mark.parametrize('compiled', [False, True])
 def test_b_step_across_the_force_closure_singularity_locates_the_threshold(manip, thr,
-                                                                          compiled):
+                                                                           compiled):
     # Trajectory b (s23 = 2): force-closed above z = 2, singular from z = 2 down. On this
     # straight line the closed set is convex in z, so no step with both ends closed crosses
     # it; the step z = 2.2 -> 1.9 must fail where the margin reaches the threshold.

@@ -33,6 +33,8 @@ def stamp(step: int, code: int) -> tuple[int, int]:
     """The stamp (sec, nanosec) of step `step` of the run `code`: later runs have later
     stamps (the monitor refuses a command stamped before the last approved one of a stream)."""
     return code * 1000 + step, code
+
+
 MAX_IN_FLIGHT = 50
 STEP_S = 0.01   # time between two trajectory steps, for the velocities X dot of run a [s]
 MANIP = thesis_manipulator()
@@ -110,7 +112,8 @@ def test_trajectory_d_first_veto_at_step_28(twin):
     for pair in ('cable_1/cable_5', 'cable_4/cable_8'):
         assert pair in v28.message
         assert float(values[f'reason_1.pairs.{pair}']) < 0
-    assert values['stamp'] == stamp_text(stamp(28, CODES['d'])) and values['criteria'] == 'collision'
+    assert values['stamp'] == stamp_text(stamp(28, CODES['d']))
+    assert values['criteria'] == 'collision'
     # the monitor agrees with the model step by step: poses 1-27 approved; 28-92 collide;
     # 93-101 are collision-free again only because cables 1/5 and 4/8 passed through each other
     # (the thesis's tunnelling): the motion from the last approved pose 27 to them is vetoed

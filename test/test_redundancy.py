@@ -106,7 +106,7 @@ def test_rotation_beyond_the_s23_4_collision(manip, thresholds):
 
 @pytest.mark.parametrize('method', ['plan', 'greedy'])
 def test_rotation_c_d_is_safe_wherever_a_stroke_is_reachable(manip, thresholds, rotation_poses,
-                                                            rotation_any_safe, method):
+                                                             rotation_any_safe, method):
     resolved = rd.resolve_trajectory_strokes(manip, rotation_poses, thresholds, method=method)
     strokes = resolved[:, 6]
     assert np.max(np.abs(np.diff(strokes))) <= STEP + 1e-9

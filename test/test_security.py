@@ -130,7 +130,7 @@ ATTEMPTS = [
 def test_every_parameter_change_is_refused(system):
     probe = system['probe']
     names = list(call(probe, ListParameters, '/safety_monitor/list_parameters',
-                                  ListParameters.Request()).result.names)
+                      ListParameters.Request()).result.names)
     for threshold in ('clearance_min_m', 'sigma_min_threshold', 'force_closure_margin_min'):
         assert threshold in names
     before = current(probe, names)
@@ -152,7 +152,7 @@ def test_every_parameter_change_is_refused(system):
     assert {k: v for k, v in after.items() if k != 'use_sim_time'} == \
         {k: v for k, v in before.items() if k != 'use_sim_time'}
     listed = list(call(probe, ListParameters, '/safety_monitor/list_parameters',
-                                   ListParameters.Request()).result.names)
+                       ListParameters.Request()).result.names)
     assert 'bypass' not in listed and 'safety_check_enabled' not in listed
     # and the check still draws its lines where it did: a collision is still vetoed
     pose = thesis_trajectory('d').poses()[39]
@@ -199,9 +199,8 @@ def test_unsafe_poses_written_directly_on_pose_to_check_are_vetoed(system):
 def test_rogue_publisher_on_approved_setpoints_is_reported(system, rogue_name):
     probe = system['probe']
     since = time.monotonic()
-    rogue = spawn(['-c', ROGUE, rogue_name, '8'], os.path.join(system['folder'],
-                                                              f'rogue_{rogue_name}.log'),
-                  DOMAIN_ID)
+    rogue = spawn(['-c', ROGUE, rogue_name, '8'],
+                  os.path.join(system['folder'], f'rogue_{rogue_name}.log'), DOMAIN_ID)
     try:
         # (the endpoint may be seen before its node's name: the name follows)
         named = rogue_name if rogue_name != 'safety_monitor' else ''

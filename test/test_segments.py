@@ -94,7 +94,8 @@ def _generate(seed=20200601):
     l1, l2 = lengths(s), lengths(s)
     a_j = a_i + _column(rng.uniform(0.0, 1.0, n)) * l1 * u      # A_j inside s_i
     cases['collinear_overlapping'] = (
-        *maybe_swap(a_i, a_i + l1 * u, a_j, a_j + np.where(rng.random((n, 1)) < 0.5, 1, -1) * l2 * u),
+        *maybe_swap(a_i, a_i + l1 * u, a_j,
+                    a_j + np.where(rng.random((n, 1)) < 0.5, 1, -1) * l2 * u),
         s)
 
     s = scales()
@@ -150,7 +151,8 @@ def _generate(seed=20200601):
     l1, l2 = lengths(s), lengths(s)
     f1, f2 = rng.uniform(0.05, 0.95, (2, n, 1))
     cases['near_parallel_crossing'] = (
-        *maybe_swap(x - f1 * l1 * u, x + (1 - f1) * l1 * u, x - f2 * l2 * w, x + (1 - f2) * l2 * w),
+        *maybe_swap(x - f1 * l1 * u, x + (1 - f1) * l1 * u,
+                    x - f2 * l2 * w, x + (1 - f2) * l2 * w),
         s)
     return cases
 
@@ -185,8 +187,8 @@ def _brute_force_one_direction(a_i, b_i, a_j, b_j, grid=32, iterations=80):
         return _point_to_segment(a_i + xi[:, np.newaxis] * v, a_j, b_j)
 
     xs = np.linspace(0.0, 1.0, grid + 1)
-    values = _point_to_segment(a_i[:, np.newaxis] + xs[np.newaxis, :, np.newaxis] * v[:, np.newaxis],
-                               a_j[:, np.newaxis], b_j[:, np.newaxis])
+    points = a_i[:, np.newaxis] + xs[np.newaxis, :, np.newaxis] * v[:, np.newaxis]
+    values = _point_to_segment(points, a_j[:, np.newaxis], b_j[:, np.newaxis])
     k = np.argmin(values, axis=1)
     best = values[np.arange(len(k)), k]
     lo, hi = xs[np.maximum(k - 1, 0)], xs[np.minimum(k + 1, grid)]
@@ -239,7 +241,8 @@ def test_against_brute_force(cases):
     for kind in by_kind:
         m = kinds == kind
         print(f'  {kind:24s} max error {error[m].max():.3e} m   '
-              f'(relative to coordinate size {np.max(error[m] / _size(a_i, b_i, a_j, b_j)[m]):.2e})')
+              '(relative to coordinate size '
+              f'{np.max(error[m] / _size(a_i, b_i, a_j, b_j)[m]):.2e})')
     assert error.max() <= BRUTE_FORCE_TOLERANCE_M
     # Far tighter in practice: a few ulps of the coordinates; keeps regressions visible.
     assert np.all(error <= 1e-13 * _size(a_i, b_i, a_j, b_j))
@@ -355,7 +358,8 @@ def test_hand_cases():
     r = pts([1, 2, 3], [1, 2, 3], [1, 2, 5], [1, 2, 5])
     assert (r.distance, r.xi_i, r.xi_j) == (2.0, 0.0, 0.0)
     # One segment against a batch by broadcasting; plain lists and ints accepted.
-    r = pts([0, 0, 0], [1, 0, 0], [[0, 1, 0], [0, 2, 0], [5, 0, 0]], [[1, 1, 0], [1, 2, 0], [6, 0, 0]])
+    r = pts([0, 0, 0], [1, 0, 0], [[0, 1, 0], [0, 2, 0], [5, 0, 0]],
+            [[1, 1, 0], [1, 2, 0], [6, 0, 0]])
     np.testing.assert_array_equal(r.distance, [1, 2, 4])
     # Leading batch dimensions are kept.
     p = np.random.default_rng(3).normal(size=(4, 2, 5, 3))

@@ -38,7 +38,8 @@ CABLE_V, CABLE_A, STROKE_V, STROKE_A, RATE_HZ = 0.4, 1.5, 0.15, 0.8, 100.0
 DT = 1.0 / RATE_HZ
 LIMITS_V = np.append(np.full(8, CABLE_V), STROKE_V)
 LIMITS_A = np.append(np.full(8, CABLE_A), STROKE_A)
-SIM_PARAMS = ['-p', f'cable_speed_limit_mps:={CABLE_V}', '-p', f'cable_accel_limit_mps2:={CABLE_A}',
+SIM_PARAMS = ['-p', f'cable_speed_limit_mps:={CABLE_V}',
+              '-p', f'cable_accel_limit_mps2:={CABLE_A}',
               '-p', f'stroke_speed_limit_mps:={STROKE_V}',
               '-p', f'stroke_accel_limit_mps2:={STROKE_A}', '-p', f'rate_hz:={RATE_HZ}']
 # Domains of their own in 101..200, apart from test_nodes_live's (+0, +50) and
@@ -277,8 +278,8 @@ def test_slack_and_noise_set_at_run_time_change_the_measurement_only(sim):
 
 def test_slack_cable_from_start_up_reads_the_offset(tmp_path):
     proc = spawn_sim_robot(tmp_path, 'slack', ['-p', 'slack_cable:=5', '-p',
-                                              'slack_offset_m:=0.2', '-p',
-                                              'initial_pose:=[5.2,5.1,4.4,0.0,0.0,0.1,2.8]'],
+                                               'slack_offset_m:=0.2', '-p',
+                                               'initial_pose:=[5.2,5.1,4.4,0.0,0.0,0.1,2.8]'],
                            domain_id=SLACK_DOMAIN_ID)
     probe = SimProbe(SLACK_DOMAIN_ID, 'slack_probe')
     try:

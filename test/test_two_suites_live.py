@@ -97,8 +97,8 @@ def test_two_suites_in_two_namespaces_do_not_cross_talk(tmp_path):
             lambda s: verdict_values(s).get('stamp') == checked, timeout=20.0),
             '/ns2': ns2.wait_status('/ns2/safety_monitor: collision', lambda s: True,
                                     timeout=20.0, since=time.monotonic())}
-        verdicts2 = probes['/ns2'].wait_status('/ns2/safety_monitor: verdicts',
-                                              lambda s: True, timeout=20.0, since=time.monotonic())
+        verdicts2 = ns2.wait_status('/ns2/safety_monitor: verdicts', lambda s: True,
+                                    timeout=20.0, since=time.monotonic())
         time.sleep(1.0)
         assert ns2.verdicts == [] and ns2.approved == []
         assert verdict_values(verdicts2)['sequence'] == '0'

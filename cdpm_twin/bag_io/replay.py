@@ -119,7 +119,7 @@ def replay_bag(node, bag_path: str, topics: Optional[Iterable[str]] = DEFAULT_TO
                 return result
             sleep(0.01)
     if start_delay_s > 0 and not _sleep_until(clock() + start_delay_s, clock, sleep,
-                                             should_stop):
+                                              should_stop):
         result.interrupted = True
         return result
 

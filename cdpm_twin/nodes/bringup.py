@@ -45,6 +45,8 @@ PARAMETER_FILES = {'twin_container': ('safety_monitor', 'kinematics_node')}
 GATE_PROCESSES = ('safety_monitor', 'kinematics_node', 'twin_container')
 MAX_RESTARTS = 5
 RESTART_BACKOFF_S = (1.0, 30.0)    # the first delay, doubled per restart up to the second
+
+
 @dataclasses.dataclass
 class NodeProcess:
     name: str

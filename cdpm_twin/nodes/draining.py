@@ -72,7 +72,8 @@ class DrainingSubscription:
 
     Messages are taken deserialised: with rclpy 7.1.6 a take of a JointState costs ~16 us, a
     serialised take ~18 us plus ~35 us for deserialize_message, so a serialised take would not
-    even make a discarded message cheaper (measured in-process). With `yield_to` (another draining subscription of the node,
+    even make a discarded message cheaper (measured in-process). With `yield_to` (another
+    draining subscription of the node,
     e.g. the monitor's pose_to_check for its command-topic subscriptions), this one takes (and
     counts) but handles nothing while the other has messages waiting: it never delays the
     other's work by more than one handled message.

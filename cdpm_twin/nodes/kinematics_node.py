@@ -5,7 +5,8 @@ Subscribes `pose_command` (sensor_msgs/JointState, 7-DOF) and `pose_command_6dof
 (`stroke_resolution: automatic`, the default): the stroke within the range and within
 `max_stroke_step_m` of the previous command's that maximises the safety margin of
 `cdpm_twin.model.redundancy`; with `stroke_resolution: hold` it is the last valid command's
-stroke, else the parameter `default_stroke_m`. A valid command is published, with the command's stamp, as
+stroke, else the parameter `default_stroke_m`. A valid command is published, with the
+command's stamp, as
 `pose_to_check` (the resolved 7-DOF pose, for the safety monitor) and as `candidate_setpoints`
 (winch_1..winch_8, prismatic: cable lengths / stroke in m, q dot in m/s, tensions / zeta_9 in
 N) while some node subscribes to those (lazy: counted in `candidates_not_subscribed` when
@@ -30,7 +31,6 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
@@ -323,7 +323,8 @@ class KinematicsNode(Node):
                   'monitor_gate_state_age_s': '' if self._gate_state_time is None
                   else round(now - self._gate_state_time, 3)}
         status = DiagnosticStatus(
-            level=level, name=self.get_fully_qualified_name() + STATUS_SUFFIX, hardware_id=self._manipulator.name,
+            level=level, name=self.get_fully_qualified_name() + STATUS_SUFFIX,
+            hardware_id=self._manipulator.name,
             message=(self._kernels.message() if kernel_state != 'ready' else
                      ('safety monitor gone: no gate_state for '
                       f'{MONITOR_TIMEOUT_S} s' if self._gate_state_time is not None else

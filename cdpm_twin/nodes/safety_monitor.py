@@ -50,7 +50,6 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from rclpy.event_handler import QoSSubscriptionEventType
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -78,8 +77,8 @@ from ..model.manipulator import ManipulatorFileError, load_manipulator, package_
 from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .gate_state import (ACTIVE, GATE_STATE_PERIOD_S, GATE_STATE_QOS, GATE_STATE_TOPIC,
-                         HOLDING, INACTIVE, NOT_READY, START_POSE_UNKNOWN, STREAM_STALE, gate_state_message,
-                         gid_hex)
+                         HOLDING, INACTIVE, NOT_READY, START_POSE_UNKNOWN, STREAM_STALE,
+                         gate_state_message, gid_hex)
 from .kernel_readiness import KernelReadiness
 from .markers import safety_markers
 from .parameters import declare_table
@@ -203,6 +202,8 @@ class RecentSet:
 
     def __contains__(self, item) -> bool:
         return item in self._items
+
+
 # the robot's measured joint state, as a ros2_control joint_state_broadcaster publishes it
 # (SystemDefaultsQoS: reliable, transient local, depth 1 on Fast DDS)
 MEASURED_TOPIC = 'measured_joint_states'
@@ -212,9 +213,11 @@ MEASURED_QOS = qos_profile_system_default
 def default_state_file(node_name: str) -> str:
     """The per-user state file of the monitor named `node_name` (fully qualified):
     ($XDG_STATE_HOME or ~/.local/state)/cdpm_twin/<name, '/' as '__'>.json."""
-    base = os.environ.get('XDG_STATE_HOME') or os.path.join(os.path.expanduser('~'), '.local',
-                                                             'state')
+    base = (os.environ.get('XDG_STATE_HOME')
+            or os.path.join(os.path.expanduser('~'), '.local', 'state'))
     return os.path.join(base, 'cdpm_twin', node_name.strip('/').replace('/', '__') + '.json')
+
+
 STATE_FORMAT = 'cdpm_twin/safety_monitor state 1'
 
 

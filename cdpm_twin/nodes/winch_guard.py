@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Optional, Union
+from typing import Optional
 
 FOLLOW = 'following'
 HOLD = 'holding'
@@ -72,8 +72,8 @@ class WinchGuard:
     """Follow or hold (module docstring). gate_timeout_s: hold when the last gate_state
     arrived longer ago than this (s); follow_states: the gate states that may be followed."""
 
-    def __init__(self, gate_timeout_s: float, follow_states=('active', 'holding',
-                                                            'stream_stale')):
+    def __init__(self, gate_timeout_s: float,
+                 follow_states=('active', 'holding', 'stream_stale')):
         if not (isinstance(gate_timeout_s, (int, float)) and math.isfinite(gate_timeout_s)
                 and gate_timeout_s > 0):
             raise ValueError(f'gate_timeout_s must be a positive finite number of seconds, '

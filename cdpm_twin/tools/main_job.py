@@ -313,8 +313,8 @@ def move_to(publisher, listener: Listener, pose, manipulator) -> bool:
         print(f'main job: homing to {list(pose)} not approved '
               f'({listener.verdicts.get(key)}); replaying from where the robot is')
         return False
-    target = np.append(np.asarray(inverse_kinematics(manipulator, np.asarray(pose)).cable_lengths_m),
-                       pose[6])
+    lengths = inverse_kinematics(manipulator, np.asarray(pose)).cable_lengths_m
+    target = np.append(np.asarray(lengths), pose[6])
     if not wait_until(lambda: listener.measured_error(target) <= HOMING_TOLERANCE_M,
                       HOMING_TIMEOUT_S):
         print(f'main job: the robot did not reach the first pose within {HOMING_TIMEOUT_S} s '
@@ -363,8 +363,8 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
             time.sleep(0.05)
         wait_for_matched_outputs(listener, ('approved_setpoints', 'verdict', 'clearances'))
         wait_for_matched_pose_to_check(listener)
-        if not wait_until(lambda: listener.gate_state not in (None, 'start_pose_unknown',
-                                                                'not_ready'), 10.0):
+        not_known = (None, 'start_pose_unknown', 'not_ready')
+        if not wait_until(lambda: listener.gate_state not in not_known, 10.0):
             print(f'main job: the monitor did not learn where the robot is within 10 s '
                   f'(gate_state {listener.gate_state}); going on')
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -411,7 +411,8 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
                     target[step] = verdict[1]
                 if listener.clearances.get(stamp):
                     run.min_clearance[step] = min(listener.clearances[stamp])
-            run.outputs = {'approved': dict(listener.approved), 'verdicts': dict(listener.verdicts),
+            run.outputs = {'approved': dict(listener.approved),
+                           'verdicts': dict(listener.verdicts),
                            'clearances': dict(listener.clearances)}
         run.approved_steps.sort()
         last = max((s for s in steps if s in run.outputs['approved']), default=None)
@@ -524,16 +525,17 @@ def main(argv=None) -> int:
         offline = write_outputs(sim, os.path.join(args.out, 'simulate', run.trajectory))
         plot = os.path.join(args.out, f'live_{run.trajectory}.png')
         plot_live_run(run, plot)
-        report['trajectories'].append(dict(run.summary(), offline_unsafe_steps=offline['unsafe_steps'],
-                                           offline_first_collision_step=offline['first_collision_step'],
-                                           live_plot=plot))
+        report['trajectories'].append(dict(
+            run.summary(), offline_unsafe_steps=offline['unsafe_steps'],
+            offline_first_collision_step=offline['first_collision_step'], live_plot=plot))
     with open(os.path.join(args.out, 'report.json'), 'w', encoding='utf-8') as stream:
         json.dump(report, stream, indent=2)
     with open(os.path.join(args.out, 'report.md'), 'w', encoding='utf-8') as stream:
         stream.write(report_markdown(report))
-    print(f'bag: {bag_dir} ({sum(report["bag_messages"]["rosbags"].values())} messages, '
-          f'read back by rosbags and mcap: '
-          f'{"equal" if report["bag_messages"]["rosbags"] == report["bag_messages"]["mcap"] else "DIFFERENT"})')
+    counts = report['bag_messages']
+    same = 'equal' if counts['rosbags'] == counts['mcap'] else 'DIFFERENT'
+    print(f'bag: {bag_dir} ({sum(counts["rosbags"].values())} messages, '
+          f'read back by rosbags and mcap: {same})')
     print(f'report: {os.path.join(args.out, "report.md")}; plots: {args.out}/live_*.png, '
           f'{args.out}/simulate/*/')
     return 0
