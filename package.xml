@@ -43,6 +43,7 @@
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>ament_xmllint</test_depend>
+  <test_depend>libxml2-utils</test_depend>  <!-- the xmllint program ament_xmllint runs -->
   <!-- no ament_copyright: it is not on PyPI; test/test_copyright.py checks the package's own
        header policy instead -->
 

@@ -219,6 +219,7 @@ from cdpm_twin.nodes import messages as messages_module  # noqa: E402
 
 class CountingName(str):
     """A name that counts the comparisons and hashes the validation spends on it."""
+
     operations = 0
 
     def __eq__(self, other):
