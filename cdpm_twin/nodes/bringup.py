@@ -19,8 +19,9 @@ running meanwhile and afterwards. Every exit is one line with the exit code.
 
 `--ros-args ...` is passed to every child after its parameter file (e.g. `-r __ns:=/twin_a`,
 `--params-file overrides.yaml`; a `-p key:=value` reaches every node, and every node refuses
-a key it does not know: keys for some nodes go in a shared `/**` file, params/suite.yaml). SIGINT/SIGTERM stop the children in reverse
-order (the recorder last, so that it closes its bag with everything the others published).
+a key it does not know: keys for some nodes go in a shared `/**` file, params/suite.yaml).
+SIGINT/SIGTERM stop the children in reverse order (the recorder last, so that it closes its
+bag with everything the others published).
 The environment is inherited; ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
 The monitor is a managed node; bringup leaves its `autostart` true (configured and active as
 soon as it has started: msg_docs/safety_monitor.md, lifecycle).
