@@ -122,5 +122,6 @@ def test_two_suites_in_two_namespaces_do_not_cross_talk(tmp_path):
         assert 'ignored 2 key(s) of a shared (wildcard) parameter section' in output, output
         for key in ('stroke_resolution', 'flush_interval_s', 'command_timeout_s'):
             assert key in output, (key, output[-3000:])
-        assert 'start-up failed' not in output
-    assert 'recorder' in suites['/ns1'].output()
+        assert 'start-up failed' not in output and 'exited with code' not in output, output
+    # the recorder (in /ns1) took the shared file too: it ignored the keys of the gate nodes
+    assert 'ignored 3 key(s) of a shared (wildcard) parameter section' in suites['/ns1'].output()
