@@ -18,6 +18,8 @@ from cdpm_twin.model.robot_description import urdf_description
 from cdpm_twin.nodes.markers import safety_markers
 from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
 
+pytestmark = pytest.mark.ros     # one test starts a monitor (the others are quick)
+
 RVIZ_FILE = os.path.join(REPO_ROOT, 'rviz', 'cdpm_twin.rviz')
 
 
@@ -71,7 +73,6 @@ def test_markers_have_a_finite_lifetime():
         assert (marker.lifetime.sec, marker.lifetime.nanosec) == (0, 500_000_000)
 
 
-@pytest.mark.ros
 def test_a_late_subscriber_gets_the_latched_description_and_expiring_markers(tmp_path):
     from std_msgs.msg import String
     from cdpm_twin.nodes.safety_monitor import DESCRIPTION_QOS

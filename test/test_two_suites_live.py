@@ -4,8 +4,7 @@ accept it (each node ignores the keys of the others with one info line), a comma
 is checked and approved by /ns1's monitor only (nothing under /ns2), and the /diagnostics
 status names say whose they are ('/ns1/safety_monitor: collision').
 
-Also the policy's pure parts (cdpm_twin/nodes/parameters.py): which sections match a node,
-which are shared, which files the arguments name.
+The policy's pure parts: test/test_parameters_policy.py.
 """
 import time
 
@@ -14,35 +13,11 @@ import pytest
 from live_helpers import WARMUP_POSE, Probe, params_path, verdict_values, wait_until
 from test_bringup import POSE_ARGS, Bringup
 from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
-from cdpm_twin.nodes.parameters import (is_shared_section, params_files, section_matches)
+
+pytestmark = pytest.mark.ros
 
 SUITE_FILE = params_path('suite.yaml')
 NAMESPACES = ('/ns1', '/ns2')
-
-
-@pytest.mark.parametrize('section, name, matches', [
-    ('/**', '/safety_monitor', True), ('/**', '/ns1/safety_monitor', True),
-    ('/**/safety_monitor', '/ns1/safety_monitor', True),
-    ('/**/safety_monitor', '/safety_monitor', True),
-    ('/**/safety_monitor', '/ns1/kinematics_node', False),
-    ('safety_monitor', '/safety_monitor', True), ('safety_monitor', '/ns1/safety_monitor', False),
-    ('/ns1/*', '/ns1/recorder', True), ('/ns1/*', '/ns2/recorder', False),
-    ('/ns1/safety_*', '/ns1/safety_monitor', True),
-])
-def test_section_matches_as_rcl_does(section, name, matches):
-    assert section_matches(section, name) is matches
-
-
-def test_shared_sections_name_no_node():
-    assert is_shared_section('/**') and is_shared_section('/ns1/*')
-    assert not is_shared_section('/**/safety_monitor')
-    assert not is_shared_section('safety_monitor')
-
-
-def test_params_files_are_those_inside_ros_args():
-    argv = ['prog', '--params-file', 'not_ros.yaml', '--ros-args', '--params-file', 'a.yaml',
-            '-p', 'x:=1', '--', 'y', '--ros-args', '--params-file', 'b.yaml']
-    assert params_files(argv) == ['a.yaml', 'b.yaml']
 
 
 def _send_until_checked(probe, pose, first_stamp_s: int, timeout: float = 60.0):
@@ -60,7 +35,6 @@ def _send_until_checked(probe, pose, first_stamp_s: int, timeout: float = 60.0):
             assert time.monotonic() < deadline, 'no verdict from the suite'
 
 
-@pytest.mark.ros
 def test_two_suites_in_two_namespaces_do_not_cross_talk(tmp_path):
     suites = {}
     for ns, record in zip(NAMESPACES, (True, False)):
