@@ -216,7 +216,8 @@ def test_a_design_is_the_base_manipulator_with_its_parameters():
     ('sweep.total_orientation', 'grid:0.1', 'sweep.total_orientation'),
 ])
 def test_a_bad_key_is_rejected_by_name(key, value, named):
-    with pytest.raises(ds.DesignStudyError, match=f"'{named.replace('[', '.').replace(']', '.')}'"):
+    pattern = named.replace('[', '.').replace(']', '.')
+    with pytest.raises(ds.DesignStudyError, match=f"'{pattern}'"):
         ds.parse_study(study_document(**{key: value}))
 
 

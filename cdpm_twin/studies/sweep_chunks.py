@@ -352,4 +352,3 @@ def run_serial(specs, chunk_poses: int = DEFAULT_CHUNK_POSES, kernel: str = 'per
                 progress(done, total)
         maps.append(reduction.finish(time.monotonic() - started))
     return maps
-

@@ -124,8 +124,9 @@ def table(result: dict) -> str:
                      f"{c['chunk_overhead_ms']:>13.1f} ms"
                      f"{c['worker_poses_per_compute_s']:>18,.0f}"
                      f"{str(c['counts_equal_serial'] and c['overhead_counts_equal_serial']):>17}")
+    speed = result['serial']['seconds'] / after['seconds']
     lines.append(f"{'serial again, after':<26}{after['poses_per_s']:>12,.0f}"
-                 f"{result['serial']['seconds'] / after['seconds']:>10.2f}{after['seconds']:>9.2f}")
+                 f"{speed:>10.2f}{after['seconds']:>9.2f}")
     lines.append(f"load average at start {m.get('load_average_at_start')}, at end "
                  f"{[round(v, 2) for v in result['load_average_at_end']]}")
     return '\n'.join(lines)
