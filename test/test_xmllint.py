@@ -3,7 +3,10 @@
 """ament_xmllint over the package's XML (package.xml, the launch file, the Fast DDS
 profile), as `ros2 pkg create` sets it up (test_xmllint.py). ament_xmllint runs the
 `xmllint` program (rosdep key libxml2-utils, not a Python package): without it that test
-is skipped, and every XML file is still checked to be well-formed here."""
+is skipped, and every XML file is still checked to be well-formed here. With it, package.xml
+is validated against the schema its xml-model line names, which xmllint loads from
+download.ros.org: on a machine without that network (CI here) the test fails for that alone,
+so CI does not install xmllint."""
 import glob
 import os
 import shutil
