@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # The test command of the README: set up the venv, then run every test in two phases:
-#   1. on two worker processes (pytest-xdist): the tests that start no node, a module per
-#      worker at a time (module fixtures are built once), and beside them, one after another,
-#      the live modules marked `timing_free` (the colcon build, the bench smoke, the bag
-#      regression: nothing in them depends on CPU headroom);
-#   2. the other tests marked `ros` (real rclpy nodes in separate processes), one at a time:
-#      their CPU and DDS domains are their own.
+#   1. on two worker processes (pytest-xdist), a test module per worker at a time (module
+#      fixtures are built once; each worker has its own block of DDS domains,
+#      test/domains.py): the tests that start no node, and the live modules marked
+#      `timing_free` (nothing in them depends on CPU headroom);
+#   2. the other tests marked `ros` (real rclpy nodes in separate processes with rate,
+#      latency or "within N s" figures), one at a time: the CPU is theirs.
 # Arguments go to both phases (e.g. -q, -x, -k EXPR). `--simd` instead runs the tests of the
 # optional SIMD batch kernel alone (its first compile takes minutes and several GB).
 # The exit code is the first failing phase's (5, no test collected, only if both collect none).
@@ -20,7 +20,7 @@ if [ "${1:-}" = "--simd" ]; then
   exec "${pytest[@]}" -m simd "$@"
 fi
 start=$(date +%s)
-"${pytest[@]}" -n 2 --dist loadgroup -m "not simd and (not ros or timing_free)" "$@"
+"${pytest[@]}" -n 2 --dist loadfile -m "not simd and (not ros or timing_free)" "$@"
 parallel=$?
 echo "test.sh: parallel phase exit $parallel after $(( $(date +%s) - start )) s"
 "${pytest[@]}" -m "not simd and ros and not timing_free" "$@"

@@ -4,7 +4,6 @@ Every process that starts rclpy here must discover only on this machine (doc/des
 so the environment is set before any test imports rclpy, and subprocesses inherit it.
 """
 import os
-import random
 import re
 import sys
 import tempfile
@@ -14,11 +13,11 @@ import pytest
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 # A domain of its own per test session, so that two sessions on one machine (a developer's
 # and CI's, or parallel helpers) never see each other's nodes.
-os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
-if os.environ.get('PYTEST_XDIST_WORKER'):
-    # an xdist worker inherits its controller's domain: one of its own (the parallel phase
-    # runs no live test, but nothing is to be shared by chance)
-    os.environ['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 100))
+# (slot 0 of this process's block of domain ids, test/domains.py: each xdist worker has its own)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from domains import domain  # noqa: E402 - needs the path above
+
+os.environ['ROS_DOMAIN_ID'] = str(domain(0))
 os.environ.setdefault('ROS_LOG_DIR', os.path.join(tempfile.gettempdir(), 'cdpm_twin_ros_log'))
 # The monitors' default state files (the last approved pose, per user) of this session only:
 # a test never starts from a pose approved by another run, nor touches the user's own
@@ -39,16 +38,15 @@ if REPO_ROOT not in sys.path:
 
 
 # A module whose tests start nodes, DDS participants or benchmark chains carries the `ros`
-# marker: .ci/test.sh runs the others in parallel (pytest-xdist) and these alone afterwards,
-# where their CPU and their DDS domains are their own. A `ros` module that also carries
-# `timing_free` (nothing in it depends on CPU headroom: no rate, latency or "within N s"
-# figure) runs in the parallel phase instead, beside node-free tests and never beside another
-# live module: all of those form one xdist group, run one after another on one worker.
+# marker. .ci/test.sh runs the others, and the `ros` modules that also carry `timing_free`
+# (nothing in them depends on CPU headroom: no rate, latency or "within N s" figure), on two
+# pytest-xdist workers, a module per worker at a time (each worker has its own block of DDS
+# domains, test/domains.py); then the other `ros` modules one at a time, where the CPU is
+# theirs alone.
 _STARTS_NODES = re.compile(r"rclpy\.init\(|create_node\(|\bTwin\(|\bProbe\(|\bspawn_\w*\("
                            r"|reliability_helpers|'-m', 'cdpm_twin\.(nodes|tools\.bench)")
 
 
-@pytest.hookimpl(tryfirst=True)   # before xdist's own hook reads the groups
 def pytest_collection_modifyitems(config, items):
     unmarked = {}
     for item in items:

@@ -51,10 +51,10 @@ KINEMATICS_STATUS = '/kinematics_node: commands'
 
 
 def module_domain(k: int) -> int:
-    """A domain id in 201..232 for test module k (0..31), distinct from the session's
-    (conftest.py: 1..100) and from test_nodes_live.py's (101..200)."""
-    base = int(os.environ.get('ROS_DOMAIN_ID', '0'))
-    return 201 + (base + k) % 32
+    """The domain id of test module k (0..9): slot 10 + k of the process's block
+    (test/domains.py)."""
+    from domains import domain
+    return domain(10 + k)
 
 
 # -- the command stream ---------------------------------------------------------------------------

@@ -14,10 +14,13 @@ from cdpm_twin.model.trajectory import load_trajectory
 from cdpm_twin.nodes.messages import stamp_text
 
 from live_helpers import WARMUP_POSE, Twin
+from domains import domain
 
-pytestmark = pytest.mark.ros   # starts nodes: runs in the serial phase (.ci/test.sh)
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
-DOMAIN_ID = int(os.environ['ROS_DOMAIN_ID']) % 100 + 121
+DOMAIN_ID = domain(1)
 MAX_STEP_M = 0.05          # params/kinematics_node.yaml
 HERE = os.path.dirname(os.path.abspath(__file__))
 

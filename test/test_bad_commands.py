@@ -27,7 +27,9 @@ from cdpm_twin.nodes.messages import (REJECTION_TOPIC, pose_joint_state, rejecti
 from live_helpers import (REPO_ROOT, Twin, node_env, params_path, read_log, status_values,
                           verdict_values)
 
-pytestmark = pytest.mark.ros   # starts nodes: runs in the serial phase (.ci/test.sh)
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 GOOD_POSE = [5.0, 5.0, 4.5, 0.05, 0.0, 0.0, 2.5]
 GOOD_STAMP = (3000, 8)

@@ -13,12 +13,13 @@ import pytest
 from cdpm_twin.bag_io.reader import read_bag_messages
 from cdpm_twin.model.manipulator import package_share_path
 from cdpm_twin.tools.main_job import Listener, command_steps, run_trajectory, stamp_ns
+from domains import domain
 
 # starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
-# (.ci/test.sh), never beside another live module
+# (.ci/test.sh)
 pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
-DOMAIN_ID = int(os.environ['ROS_DOMAIN_ID']) % 100 + 131
+DOMAIN_ID = domain(2)
 TOLERANCE = 1e-12
 
 

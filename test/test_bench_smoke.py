@@ -9,9 +9,10 @@ import sys
 import pytest
 
 from cdpm_twin.tools import bench
+from domains import domain
 
 # starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
-# (.ci/test.sh), never beside another live module
+# (.ci/test.sh)
 pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -25,6 +26,7 @@ def _run_bench(tmp_path, *args):
     out = tmp_path / 'bench.json'
     env = dict(os.environ)
     env['PYTHONPATH'] = os.pathsep.join(p for p in (REPO_ROOT, env.get('PYTHONPATH')) if p)
+    env['CDPM_TWIN_BENCH_DOMAINS'] = f'{domain(50)}-{domain(59)}'   # of this process's block
     # The timeout only guards against a hang: --quick takes about a minute here (plus the
     # numba compile on a cold cache: minutes for the SIMD kernel).
     done = subprocess.run([sys.executable, '-m', 'cdpm_twin.tools.bench', '--quick', '--json',

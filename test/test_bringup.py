@@ -13,7 +13,9 @@ import pytest
 
 from live_helpers import REPO_ROOT, WARMUP_POSE, Probe, wait_until
 
-pytestmark = pytest.mark.ros   # starts nodes: runs in the serial phase (.ci/test.sh)
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 POSE_ARGS = [str(v) for v in WARMUP_POSE]
 

@@ -18,7 +18,7 @@ import time
 import pytest
 
 # starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
-# (.ci/test.sh), never beside another live module
+# (.ci/test.sh)
 pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -10,13 +10,16 @@ import pytest
 
 from live_helpers import Probe
 from test_fail_safe_gate import COMMISSION, STEP_95, Monitor, send, wait_monitor
+from domains import per_test_domain
 
-pytestmark = pytest.mark.ros
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 
 @pytest.fixture
 def probe(request):
-    domain = 40 + (hash(request.node.name) % 50)
+    domain = per_test_domain(request.node.name)
     p = Probe('driver_output_probe', domain_id=domain)
     p.domain = domain
     from std_msgs.msg import Float64MultiArray

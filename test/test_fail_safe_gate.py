@@ -23,6 +23,7 @@ from live_helpers import (REPO_ROOT, Probe, node_env, params_path, read_log, sto
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import check_poses
 from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
+from domains import per_test_domain
 
 pytestmark = pytest.mark.ros
 
@@ -66,7 +67,7 @@ class Monitor:
 
 @pytest.fixture
 def probe(request):
-    domain = 40 + (hash(request.node.name) % 50)
+    domain = per_test_domain(request.node.name)
     p = Probe('gate_probe', domain_id=domain)
     p.domain = domain
     yield p

@@ -19,7 +19,9 @@ from live_helpers import (WARMUP_POSE, Probe, params_path, read_log, spawn_node,
                           verdict_values, wait_until)
 from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
 
-pytestmark = pytest.mark.ros
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 MONITOR = '/safety_monitor'
 SERVICE_TIMEOUT_S = 30.0     # configure loads the kernels (from the cache: ~1 s; loaded: ~10 s)

@@ -25,7 +25,9 @@ from reliability_helpers import (REPO_ROOT, approved_rows, module_domain, read_l
                                  spawn_trajectory, stop, verify_approved, wait_ready,
                                  wait_until, WARMUP_POSE)
 
-pytestmark = pytest.mark.ros
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 DOMAIN_ID = module_domain(4)
 PARAMS = os.path.join(REPO_ROOT, 'params')
 CODE = 4

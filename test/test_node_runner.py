@@ -12,8 +12,11 @@ import subprocess
 import sys
 
 import pytest
+from domains import domain
 
-pytestmark = pytest.mark.ros   # starts nodes: runs in the serial phase (.ci/test.sh)
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -46,7 +49,7 @@ sys.exit(spin_nodes([HalfBuilt], 'half_built'))
 def _run(signal_name: str, mode: str) -> subprocess.CompletedProcess:
     env = dict(os.environ)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str((int(env.get('ROS_DOMAIN_ID', '0')) + 37) % 100 + 101)
+    env['ROS_DOMAIN_ID'] = str(domain(3))
     env['PYTHONPATH'] = os.pathsep.join(p for p in (REPO_ROOT, env.get('PYTHONPATH')) if p)
     return subprocess.run([sys.executable, '-c', SCRIPT, signal_name, mode], env=env,
                           capture_output=True, text=True, timeout=60)
@@ -105,7 +108,7 @@ def test_sigint_under_a_command_stream_stops_cleanly_every_time():
     from sensor_msgs.msg import JointState
     env = dict(os.environ)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str((int(env.get('ROS_DOMAIN_ID', '0')) + 41) % 100 + 101)
+    env['ROS_DOMAIN_ID'] = str(domain(4))
     env['PYTHONPATH'] = os.pathsep.join(p for p in (REPO_ROOT, env.get('PYTHONPATH')) if p)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))

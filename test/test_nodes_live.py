@@ -23,8 +23,11 @@ from cdpm_twin.model.safety import check_poses, load_thresholds
 from cdpm_twin.model.trajectory import thesis_trajectory
 from cdpm_twin.nodes.messages import parse_setpoints, pose_joint_state, stamp_text
 from live_helpers import Twin, params_path, verdict_values, status_values
+from domains import domain
 
-pytestmark = pytest.mark.ros   # starts nodes: runs in the serial phase (.ci/test.sh)
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 CODES = {'a': 1, 'b': 2, 'd': 4, 'a_after_kill': 5}
 
@@ -41,9 +44,9 @@ MANIP = thesis_manipulator()
 # A domain of its own (101..200, disjoint from conftest's 1..100): the SIGKILLed monitor of the
 # last test stays in its domain's graph for Fast DDS's 20 s lease, which other modules of the
 # session must not see.
-DOMAIN_ID = int(os.environ['ROS_DOMAIN_ID']) % 100 + 101
+DOMAIN_ID = domain(5)
 # ... and one for the composed run, also in 101..200 (50 apart: no other module's)
-COMPOSED_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 50) % 100 + 101
+COMPOSED_DOMAIN_ID = domain(6)
 
 
 def poses_of(name):

@@ -18,7 +18,9 @@ from cdpm_twin.model.robot_description import urdf_description
 from cdpm_twin.nodes.markers import safety_markers
 from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
 
-pytestmark = pytest.mark.ros     # one test starts a monitor (the others are quick)
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 RVIZ_FILE = os.path.join(REPO_ROOT, 'rviz', 'cdpm_twin.rviz')
 

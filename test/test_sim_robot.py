@@ -28,6 +28,7 @@ from cdpm_twin.nodes.bringup import node_command
 from cdpm_twin.nodes.messages import actuator_names, pose_joint_state, setpoint_message
 from live_helpers import (REPO_ROOT, Twin, node_env, params_path, read_log, spawn_node,
                           stop_process, wait_until)
+from domains import domain
 
 pytestmark = pytest.mark.ros
 
@@ -44,9 +45,9 @@ SIM_PARAMS = ['-p', f'cable_speed_limit_mps:={CABLE_V}',
               '-p', f'stroke_accel_limit_mps2:={STROKE_A}', '-p', f'rate_hz:={RATE_HZ}']
 # Domains of their own in 101..200, apart from test_nodes_live's (+0, +50) and
 # test_node_runner's (+37).
-DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 13) % 100 + 101
-SLACK_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 29) % 100 + 101
-CHAIN_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 71) % 100 + 101
+DOMAIN_ID = domain(7)
+SLACK_DOMAIN_ID = domain(8)
+CHAIN_DOMAIN_ID = domain(9)
 # A move from the centre pose (5, 5, 4.5, 0, 0, 0, 3): cables change by up to ~0.45 m, the
 # stroke by 0.3 m, so several actuators reach their speed limit.
 TARGET_POSE = np.array([5.6, 4.7, 4.3, 0.05, -0.03, 0.08, 3.3])

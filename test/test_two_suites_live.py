@@ -14,7 +14,9 @@ from live_helpers import WARMUP_POSE, Probe, params_path, verdict_values, wait_u
 from test_bringup import POSE_ARGS, Bringup
 from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
 
-pytestmark = pytest.mark.ros
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 SUITE_FILE = params_path('suite.yaml')
 NAMESPACES = ('/ns1', '/ns2')

@@ -27,6 +27,7 @@ from cdpm_twin.nodes.bringup import node_command
 from cdpm_twin.nodes.messages import actuator_names, pose_joint_state
 from live_helpers import (REPO_ROOT, node_env, params_path, read_log, spawn_node, stop_process,
                           wait_until)
+from domains import domain
 
 pytestmark = pytest.mark.ros
 
@@ -44,11 +45,11 @@ COMMAND_PERIOD_S = 0.02
 # a slow move along x: 0.1 m/s, well within the rate limits
 POSE_RATE = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 STATUS_NAME = '/winch_driver'
-DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 83) % 100 + 101
-ROGUE_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 89) % 100 + 101
-ALONE_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 97) % 100 + 101
-INPROCESS_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 61) % 100 + 101
-CHAIN_DOMAIN_ID = (int(os.environ['ROS_DOMAIN_ID']) + 67) % 100 + 101
+DOMAIN_ID = domain(15)
+ROGUE_DOMAIN_ID = domain(16)
+ALONE_DOMAIN_ID = domain(17)
+INPROCESS_DOMAIN_ID = domain(18)
+CHAIN_DOMAIN_ID = domain(19)
 
 
 def status_values(status) -> dict:

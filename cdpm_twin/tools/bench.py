@@ -38,10 +38,12 @@ across runs. Rows:
    wrapper) and scipy's least_squares (MINPACK LM) with the same analytic Jacobian on the same
    lengths and starts; also without a start (the three fallback starts). Goal <= 150 us.
 
---quick (CI smoke test): short runs (2 s chains), about 40-60 s with a warm numba cache; the first run on a
-machine also compiles fast_check (~20 s; `compile_s` in the JSON) and motion.py's kernels.
+--quick (CI smoke test): short runs (2 s chains), about 40-60 s with a warm numba cache; the
+first run on a machine also compiles fast_check (~20 s; `compile_s` in the JSON) and
+motion.py's kernels.
 A row that cannot run says why ('not_available'). ROS processes get
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random ROS_DOMAIN_ID in 101..130 per scenario.
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random ROS_DOMAIN_ID in 101..130 per scenario
+(CDPM_TWIN_BENCH_DOMAINS='FIRST-LAST' for another range).
 """
 from __future__ import annotations
 
@@ -751,8 +753,19 @@ def _wait_line(proc: subprocess.Popen, expected: str, timeout: float) -> bool:
 _used_domains: set = set()
 
 
+def _domain_range() -> range:
+    """101..130, or CDPM_TWIN_BENCH_DOMAINS='FIRST-LAST' (the tests give the bench a part of
+    their own block of domain ids)."""
+    text = os.environ.get('CDPM_TWIN_BENCH_DOMAINS', '')
+    first, _, last = text.partition('-')
+    if first.isdigit() and last.isdigit() and int(first) <= int(last):
+        return range(int(first), int(last) + 1)
+    return range(101, 131)
+
+
 def _domain() -> int:
-    choices = [d for d in range(101, 131) if d not in _used_domains] or list(range(101, 131))
+    domains = _domain_range()
+    choices = [d for d in domains if d not in _used_domains] or list(domains)
     domain = random.SystemRandom().choice(choices)
     _used_domains.add(domain)
     return domain
