@@ -810,7 +810,8 @@ class LatencyScenario:
         from ..nodes.bringup import commissioning_parameters
         commission = commissioning_parameters(
             SAFE_POSE, os.path.join(self.workdir, 'safety_monitor_state.json'))
-        params['safety_monitor'] += [w for k, v in commission.items() for w in ('-p', f'{k}:={v}')]
+        monitor_only = [f'{k}:={v}' for k, v in commission.items()]
+        params['safety_monitor'] += [w for pair in monitor_only for w in ('-p', pair)]
         if self.kind == 'bare':
             for k, (sub, pub) in enumerate(hops, 1):
                 procs.start(f'relay_{k}', relay + ['relay', '--sub', sub, '--pub', pub,
@@ -821,8 +822,13 @@ class LatencyScenario:
                         + ['--pub'] + [h[1] for h in hops]
                         + ['--name', 'relay', '--executor', self.executor])
         elif self.kind == 'twin_composed':     # both nodes in one process
-            procs.start('twin_container', ['-m', 'cdpm_twin.nodes.twin_container', '--ros-args']
-                        + params['kinematics_node'] + params['safety_monitor'])
+            # the monitor's own keys by --node-param: a -p reaches every node in the process,
+            # and the kinematics node refuses a key it does not know
+            procs.start('twin_container', ['-m', 'cdpm_twin.nodes.twin_container']
+                        + [w for pair in monitor_only
+                           for w in ('--node-param', f'safety_monitor:{pair}')]
+                        + ['--ros-args'] + params['kinematics_node']
+                        + params['safety_monitor'][:2])
         elif self.kind in ('twin', 'twin_recorded'):
             for node in ('kinematics_node', 'safety_monitor'):
                 procs.start(node, ['-m', f'cdpm_twin.nodes.{node}', '--ros-args']
