@@ -49,7 +49,9 @@ from reliability_helpers import (KINEMATICS_STATUS, LONG, MONITOR_STATUS, REPO_R
                                  spawn_approved_recorder, spawn_kinematics, spawn_monitor, stop,
                                  values, verify_approved, wait_ready, wait_until)
 
-pytestmark = pytest.mark.ros
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 DOMAIN_ID = module_domain(0)
 PARAMS = os.path.join(REPO_ROOT, 'params')
 MONITOR_PARAMS = os.path.join(PARAMS, 'safety_monitor.yaml')

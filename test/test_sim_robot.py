@@ -30,7 +30,9 @@ from live_helpers import (REPO_ROOT, Twin, node_env, params_path, read_log, spaw
                           stop_process, wait_until)
 from domains import domain
 
-pytestmark = pytest.mark.ros
+# starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
+# (.ci/test.sh)
+pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
 
 MANIP = thesis_manipulator()
 NAMES = list(actuator_names(MANIP.cable_count))
