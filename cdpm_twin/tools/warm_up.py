@@ -5,12 +5,55 @@
 The set-up scripts run it once per machine (and per change of the model's sources): then
 every node, test and tool of any clone or install of the same code loads the kernels from the
 cache in about a second (`cdpm_twin.model.numba_cache`). Cold, the nodes' kernels take about
-40-90 s on 2 cores. --simd also compiles the optional SIMD batch kernel (minutes; otherwise
-compiled on its first use, with a notice), --threads the threaded per-pose batch variants.
+30 s on 2 cores: the per-pose check with the forward kinematics and the motion check compile
+in two processes at once (67 s one after the other). --simd also compiles the optional SIMD
+batch kernel (minutes; otherwise compiled on its first use, with a notice), --threads the
+threaded per-pose batch variants.
 """
 import argparse
+import os
+import subprocess
 import sys
 import time
+
+# what each compile process builds: numba compiles one kernel module on one core, and these
+# two share little (the motion kernels call a few of fast_check's helpers, compiled twice)
+PARTS = ('pose_and_fk', 'motion')
+
+
+def _compile_part(part: str) -> None:
+    import numpy as np
+
+    from ..model.command_check import CommandChecker
+    from ..model.manipulator import thesis_manipulator
+    checker = CommandChecker(thesis_manipulator())
+    pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
+    if part == 'pose_and_fk':
+        from ..model import forward_kinematics
+        from ..model.fast_check import FastChecker
+        FastChecker(checker.manipulator).check(pose)
+        forward_kinematics.warm_up()
+    else:
+        from ..model.motion import MotionChecker
+        MotionChecker(checker.manipulator, checker.thresholds, start_pose=pose).check(
+            pose + 1e-4)
+
+
+def _kernels_cached() -> bool:
+    """Every kernel module of the nodes has a cache index for its present sources."""
+    from ..model import numba_cache
+    model = os.path.dirname(os.path.abspath(numba_cache.__file__))
+    return all(numba_cache.cache_is_warm(os.path.join(model, name))
+               for name in ('fast_check.py', 'motion.py', 'fk_kernel.py'))
+
+
+def _compile_in_parallel() -> None:
+    """Each part in a process of its own, at once; a part that fails is compiled again (and
+    reported) in this process below."""
+    procs = [subprocess.Popen([sys.executable, '-m', 'cdpm_twin.tools.warm_up', '--part', part])
+             for part in PARTS]
+    for proc in procs:
+        proc.wait()
 
 
 def main(argv=None) -> int:
@@ -21,14 +64,20 @@ def main(argv=None) -> int:
                         help='also the threaded variants of the per-pose batch kernels')
     parser.add_argument('--nodes', action='store_true',
                         help='only the nodes\' kernels (the default; kept for old scripts)')
+    parser.add_argument('--part', choices=PARTS, help=argparse.SUPPRESS)   # one process's
     options = parser.parse_args(argv)
+    if options.part:
+        _compile_part(options.part)
+        return 0
     from ..model.command_check import CommandChecker
     from ..model.fast_check import warm_up
     from ..model.manipulator import thesis_manipulator
     from ..model.numba_cache import cache_root
     start = time.perf_counter()
+    if (os.cpu_count() or 1) >= 2 and not _kernels_cached():
+        _compile_in_parallel()
     from ..model import forward_kinematics
-    CommandChecker(thesis_manipulator()).warm_up()
+    CommandChecker(thesis_manipulator()).warm_up()    # loads what the parts compiled
     forward_kinematics.warm_up()
     if options.simd or options.threads:
         warm_up(thesis_manipulator(), parallel=options.threads, simd=options.simd)
