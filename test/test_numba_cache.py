@@ -58,7 +58,9 @@ def test_kernels_are_cached_outside_the_source_tree():
     locator = fast_check.check_one._cache._impl.locator
     assert isinstance(locator, numba_cache.SourceKeyedCacheLocator)
     assert locator.get_cache_path().startswith(numba_cache.cache_root())
-    assert not locator.get_cache_path().startswith(REPO_ROOT)
+    # by path components: a cache folder named like the clone plus a suffix is outside it
+    path = locator.get_cache_path()
+    assert os.path.commonpath([path, REPO_ROOT]) != REPO_ROOT, path
 
 
 NOTICE_SCRIPT = '''

@@ -31,7 +31,9 @@ def _compile_part(part: str) -> None:
     if part == 'pose_and_fk':
         from ..model import forward_kinematics
         from ..model.fast_check import FastChecker
-        FastChecker(checker.manipulator).check(pose)
+        fast = FastChecker(checker.manipulator)
+        fast.check(pose)
+        fast.actuator_rates(pose, np.zeros(7))     # the kinematics node's rates
         forward_kinematics.warm_up()
     else:
         from ..model.motion import MotionChecker
@@ -47,11 +49,11 @@ def _kernels_cached() -> bool:
                for name in ('fast_check.py', 'motion.py', 'fk_kernel.py'))
 
 
-def _compile_in_parallel() -> None:
+def _compile_in_parallel(parts) -> None:
     """Each part in a process of its own, at once; a part that fails is compiled again (and
     reported) in this process below."""
     procs = [subprocess.Popen([sys.executable, '-m', 'cdpm_twin.tools.warm_up', '--part', part])
-             for part in PARTS]
+             for part in parts]
     for proc in procs:
         proc.wait()
 
@@ -66,6 +68,7 @@ def main(argv=None) -> int:
                         help='only the nodes\' kernels (the default; kept for old scripts)')
     parser.add_argument('--part', choices=PARTS, help=argparse.SUPPRESS)   # one process's
     options = parser.parse_args(argv)
+    import numpy as np
     if options.part:
         _compile_part(options.part)
         return 0
@@ -75,9 +78,11 @@ def main(argv=None) -> int:
     from ..model.numba_cache import cache_root
     start = time.perf_counter()
     if (os.cpu_count() or 1) >= 2 and not _kernels_cached():
-        _compile_in_parallel()
+        _compile_in_parallel(PARTS)
     from ..model import forward_kinematics
-    CommandChecker(thesis_manipulator()).warm_up()    # loads what the parts compiled
+    checker = CommandChecker(thesis_manipulator())
+    checker.warm_up()    # loads what the parts compiled
+    checker.actuator_rates(np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0]), np.zeros(7))
     forward_kinematics.warm_up()
     if options.simd or options.threads:
         warm_up(thesis_manipulator(), parallel=options.threads, simd=options.simd)
