@@ -47,18 +47,7 @@ _STARTS_NODES = re.compile(r"rclpy\.init\(|create_node\(|\bTwin\(|\bProbe\(|\bsp
                            r"|reliability_helpers|'-m', 'cdpm_twin\.(nodes|tools\.bench)")
 
 
-# The longest modules first (seconds on 2 cores, from `--durations`): xdist hands out whole
-# modules in collection order as workers come free, so a long one started last would leave
-# the other worker idle at the end of the parallel phase.
-LONGEST_MODULES = ('test_colcon_install', 'test_bench_smoke', 'test_bag_regression',
-                   'test_sim_robot', 'test_bag_io', 'test_distributed_sweep', 'test_bringup',
-                   'test_bad_commands', 'test_node_runner', 'test_redundancy',
-                   'test_multihost', 'test_nodes_live', 'test_thesis_simulations')
-
-
 def pytest_collection_modifyitems(config, items):
-    rank = {name: k for k, name in enumerate(LONGEST_MODULES)}
-    items.sort(key=lambda item: rank.get(item.path.stem, len(rank)))   # stable otherwise
     unmarked = {}
     for item in items:
         path = str(item.path)
