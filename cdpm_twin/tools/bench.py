@@ -811,7 +811,8 @@ class LatencyScenario:
         commission = commissioning_parameters(
             SAFE_POSE, os.path.join(self.workdir, 'safety_monitor_state.json'))
         monitor_only = [f'{k}:={v}' for k, v in commission.items()]
-        params['safety_monitor'] += [w for pair in monitor_only for w in ('-p', pair)]
+        monitor_args = params['safety_monitor'] + [w for pair in monitor_only
+                                                   for w in ('-p', pair)]
         if self.kind == 'bare':
             for k, (sub, pub) in enumerate(hops, 1):
                 procs.start(f'relay_{k}', relay + ['relay', '--sub', sub, '--pub', pub,
@@ -828,11 +829,11 @@ class LatencyScenario:
                         + [w for pair in monitor_only
                            for w in ('--node-param', f'safety_monitor:{pair}')]
                         + ['--ros-args'] + params['kinematics_node']
-                        + params['safety_monitor'][:2])
+                        + params['safety_monitor'])
         elif self.kind in ('twin', 'twin_recorded'):
-            for node in ('kinematics_node', 'safety_monitor'):
-                procs.start(node, ['-m', f'cdpm_twin.nodes.{node}', '--ros-args']
-                            + params[node])
+            for node, args in (('kinematics_node', params['kinematics_node']),
+                               ('safety_monitor', monitor_args)):
+                procs.start(node, ['-m', f'cdpm_twin.nodes.{node}', '--ros-args'] + args)
             if self.kind == 'twin_recorded':
                 # every twin topic subscribed: the lazy outputs (candidates, clearances) are
                 # built too, and a recorder process takes its share of the cores
