@@ -19,12 +19,23 @@ SLOTS = 60      # slots a process may use: 0 session, 1-19 modules, 20-49 per te
 
 
 def _block() -> tuple[int, int]:
-    """First and last domain id of this process's block."""
+    """First and last domain id of this process's block: CDPM_TWIN_TEST_DOMAINS=FIRST-LAST
+    confines a run to FIRST..LAST (two runs side by side on one machine), split as above."""
+    first, last = 1, MAX_DOMAIN_ID
+    confined = os.environ.get('CDPM_TWIN_TEST_DOMAINS', '')
+    if confined:
+        try:
+            first, last = (int(word) for word in confined.split('-'))
+        except ValueError:
+            raise RuntimeError(f'CDPM_TWIN_TEST_DOMAINS={confined!r} is not FIRST-LAST') from None
+        if not 1 <= first <= last <= MAX_DOMAIN_ID:
+            raise RuntimeError(f'CDPM_TWIN_TEST_DOMAINS={confined!r} is not inside '
+                               f'1-{MAX_DOMAIN_ID}')
     worker = os.environ.get('PYTEST_XDIST_WORKER', '')
     count = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1') or 1)
     index = int(worker[2:]) if worker.startswith('gw') and worker[2:].isdigit() else 0
-    size = MAX_DOMAIN_ID // max(count, 1)
-    return 1 + index * size, index * size + size
+    size = (last - first + 1) // max(count, 1)
+    return first + index * size, first + index * size + size - 1
 
 
 def _choose_base() -> int:

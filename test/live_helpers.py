@@ -123,6 +123,26 @@ def read_jsonl(path: str) -> list[dict]:
     return out
 
 
+# How long a test waits for nodes it has just started to be discovered and to answer. A start
+# is a wait, not a figure: in the parallel phase of .ci/test.sh the other worker may be
+# compiling kernels or starting four processes of its own on the same two cores, and a start
+# that took over 20 s there has been seen (the figures of a start are bench's, not a test's).
+NODE_START_TIMEOUT_S = 60.0
+
+
+def log_tails(processes, chars: int = 1500) -> str:
+    """The end of each (name, process) pair's log and whether it still runs, for an error."""
+    parts = []
+    for name, proc in processes:
+        state = 'running' if proc.poll() is None else f'exited with {proc.returncode}'
+        try:
+            text = read_log(proc)[-chars:]
+        except OSError as error:
+            text = f'(no log: {error})'
+        parts.append(f'--- {name} ({state}), end of its log:\n{text}')
+    return '\n'.join(parts)
+
+
 def wait_until(predicate, timeout: float, period: float = 0.01, what: str = 'condition'):
     deadline = time.monotonic() + timeout
     while True:
@@ -223,18 +243,25 @@ class Probe:
                     raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
                 self.lock.wait(min(left, 0.05))
 
-    def wait_discovery(self, timeout: float = 15.0):
+    def wait_discovery(self, timeout: float = NODE_START_TIMEOUT_S):
         """Until the kinematics node subscribes to the commands, the monitor to the poses to
-        check and the rejection notices, and both publish what the probe records."""
-        def ready():
-            return (self.pose_pub.get_subscription_count() >= 1
-                    and self.pose6_pub.get_subscription_count() >= 1
-                    and self.check_pub.get_subscription_count() >= 1
-                    and rejections_connected(self.node)
-                    and self.node.count_publishers('verdict') >= 1
-                    and self.node.count_publishers('clearances') >= 1
-                    and self.node.count_publishers('candidate_setpoints') >= 1)
-        wait_until(ready, timeout, what='discovery of kinematics_node and safety_monitor')
+        check and the rejection notices, and both publish what the probe records; a timeout
+        names the endpoints still missing."""
+        def endpoints():
+            return {'pose_command readers': self.pose_pub.get_subscription_count(),
+                    'pose_command_6dof readers': self.pose6_pub.get_subscription_count(),
+                    'pose_to_check readers': self.check_pub.get_subscription_count(),
+                    'rejection notices matched': int(rejections_connected(self.node)),
+                    'verdict writers': self.node.count_publishers('verdict'),
+                    'clearances writers': self.node.count_publishers('clearances'),
+                    'candidate_setpoints writers':
+                        self.node.count_publishers('candidate_setpoints')}
+        try:
+            wait_until(lambda: min(endpoints().values()) >= 1, timeout,
+                       what='discovery of kinematics_node and safety_monitor')
+        except TimeoutError as error:
+            missing = [name for name, count in endpoints().items() if count < 1]
+            raise TimeoutError(f'{error}; still missing: {", ".join(missing)}') from None
 
     def gate(self, since: float = 0.0):
         """The newest gate_state (parsed) received at or after `since`, or None."""
@@ -445,10 +472,24 @@ class Twin:
                                        self.monitor_params)
         self.probe = Probe(f'probe_{os.getpid()}', domain_id)
 
-    def start(self, timeout: float = 20.0):
+    def start(self, timeout: float = NODE_START_TIMEOUT_S):
         """Wait for discovery, then for one command to go the whole way (command ->
         kinematics -> monitor -> verdict, clearances and the recorder): the proof that every
-        endpoint is matched, whatever stale endpoints the graph still lists."""
+        endpoint is matched, whatever stale endpoints the graph still lists. A timeout names
+        what was missing and carries the end of each node's log."""
+        try:
+            return self._start(timeout)
+        except TimeoutError as error:
+            raise TimeoutError(f'{error}\n{log_tails(self.processes())}') from None
+
+    def processes(self):
+        """(name, process) of the twin's node processes."""
+        if self.kinematics is self.monitor:
+            return (('twin_container', self.monitor), ('recorder', self.recorder))
+        return (('kinematics_node', self.kinematics), ('safety_monitor', self.monitor),
+                ('recorder', self.recorder))
+
+    def _start(self, timeout: float):
         from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
         self.probe.wait_discovery(timeout)
         wait_until(lambda: any(r.get('ready') for r in read_jsonl(self.approved_path)),
@@ -479,8 +520,7 @@ class Twin:
         return rows
 
     def assert_alive(self):
-        for name, proc in (('kinematics_node', self.kinematics), ('safety_monitor', self.monitor),
-                           ('recorder', self.recorder)):
+        for name, proc in self.processes():
             if proc.poll() is not None:
                 raise AssertionError(f'{name} exited with {proc.returncode}:\n{read_log(proc)}')
 

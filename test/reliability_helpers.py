@@ -34,8 +34,8 @@ import sys
 import threading
 import time
 
-from live_helpers import (read_jsonl, rejections_connected,  # noqa: E402,F401 - shared
-                          wait_until)
+from live_helpers import (NODE_START_TIMEOUT_S, read_jsonl,  # noqa: E402,F401 - shared
+                          rejections_connected, wait_until)
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TEST_DIR = os.path.dirname(os.path.abspath(__file__))
@@ -198,7 +198,7 @@ def approved_rows(path: str, topic: str | None = None, holds: bool = False) -> l
             and (holds or not r.get('hold'))]
 
 
-def wait_ready(path: str, timeout: float = 20.0, what: str = 'recorder'):
+def wait_ready(path: str, timeout: float = NODE_START_TIMEOUT_S, what: str = 'recorder'):
     return wait_until(lambda: any(r.get('ready') for r in read_jsonl(path)), timeout,
                       what=f'{what} to be ready')
 

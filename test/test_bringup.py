@@ -106,7 +106,7 @@ def test_a_killed_recorder_is_restarted_into_a_new_bag_and_the_gate_runs_on(tmp_
     try:
         pids = bringup.pids()
         assert set(pids) == {'recorder', 'safety_monitor', 'kinematics_node'}, pids
-        probe.wait_discovery(30)
+        probe.wait_discovery()
         assert approves(probe, (10, 1))
         wait_until(lambda: recorder_gids(probe), 30, what='the recorder in the graph')
         old_recorders = recorder_gids(probe)
@@ -148,7 +148,7 @@ def test_a_killed_gate_process_stops_the_suite(tmp_path, composed):
         pids = bringup.pids()
         probe = Probe(f'bringup_probe_{os.getpid()}')
         try:
-            probe.wait_discovery(30)     # everything up before the kill
+            probe.wait_discovery()     # everything up before the kill
         finally:
             probe.close()
         os.kill(pids[gate], signal.SIGKILL)

@@ -43,7 +43,8 @@ from cdpm_twin.model.pose import POSE_NAMES
 from cdpm_twin.model.safety import check_poses, load_thresholds
 from cdpm_twin.nodes.messages import (MalformedCommand, parse_pose_joint_state,
                                       parse_pose_stamped, stamp_text)
-from reliability_helpers import (KINEMATICS_STATUS, LONG, MONITOR_STATUS, REPO_ROOT,
+from reliability_helpers import (KINEMATICS_STATUS, LONG, MONITOR_STATUS, NODE_START_TIMEOUT_S,
+                                 REPO_ROOT,
                                  LightProbe, approved_rows, module_domain, read_log,
                                  rejections_connected,
                                  spawn_approved_recorder, spawn_kinematics, spawn_monitor, stop,
@@ -283,10 +284,11 @@ class Running:
                    and p.pose6_pub.get_subscription_count() >= 1
                    and p.check_pub.get_subscription_count() >= 2
                    and rejections_connected(p.node)
-                   and p.node.count_publishers('verdict') >= 1, 30.0, what='discovery')
-        wait_ready(self.recorded, 30.0)
+                   and p.node.count_publishers('verdict') >= 1, NODE_START_TIMEOUT_S,
+                   what='discovery')
+        wait_ready(self.recorded)
         from cdpm_twin.nodes.messages import pose_joint_state
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + NODE_START_TIMEOUT_S
         while True:
             self.assert_alive()
             self.warmups += 1

@@ -15,7 +15,8 @@ import pytest
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetAvailableTransitions, GetState
 
-from live_helpers import (WARMUP_POSE, Probe, params_path, read_log, spawn_node, stop_process,
+from live_helpers import (NODE_START_TIMEOUT_S, WARMUP_POSE, Probe, params_path, read_log,
+                          spawn_node, stop_process,
                           verdict_values, wait_until)
 from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
 
@@ -101,7 +102,7 @@ def test_transitions_from_another_process_gate_every_approval(probe, tmp_path):
         assert life.state() == 'inactive'
         assert wait_gate_state(probe, 'inactive', since).reason.startswith(
             'lifecycle state inactive')
-        wait_until(lambda: probe.check_pub.get_subscription_count() >= 1, 15.0,
+        wait_until(lambda: probe.check_pub.get_subscription_count() >= 1, NODE_START_TIMEOUT_S,
                    what='the monitor subscribing to pose_to_check')
         verdict = send(probe, (2, 1))
         assert verdict.message.startswith('veto: inactive'), verdict.message

@@ -29,7 +29,8 @@ import numpy as np
 import psutil
 import pytest
 
-from reliability_helpers import (KINEMATICS_STATUS, LONG, MONITOR_STATUS, REPO_ROOT,
+from reliability_helpers import (KINEMATICS_STATUS, LONG, MONITOR_STATUS, NODE_START_TIMEOUT_S,
+                                 REPO_ROOT,
                                  LightProbe, approved_rows, diagnostics_gaps, module_domain,
                                  read_jsonl, read_log, spawn_approved_recorder,
                                  spawn_kinematics, spawn_monitor, spawn_streamer, stamp_key,
@@ -63,8 +64,8 @@ class Twin:
     def start(self):
         wait_until(lambda: self.probe.pose_pub.get_subscription_count() >= 1
                    and self.probe.node.count_publishers('approved_setpoints') >= 1,
-                   30.0, what='discovery')
-        wait_ready(self.approved_path, 30.0)
+                   NODE_START_TIMEOUT_S, what='discovery')
+        wait_ready(self.approved_path)
         self.probe.wait_status(MONITOR_STATUS + 'verdicts', timeout=10.0)
         self.probe.wait_status(KINEMATICS_STATUS, timeout=10.0)
         return self

@@ -11,7 +11,8 @@ import xml.etree.ElementTree as ET
 import pytest
 import yaml
 
-from live_helpers import (REPO_ROOT, WARMUP_POSE, Probe, params_path, spawn_node, stop_process,
+from live_helpers import (NODE_START_TIMEOUT_S, REPO_ROOT, WARMUP_POSE, Probe, params_path,
+                          spawn_node, stop_process,
                           wait_until)
 from cdpm_twin.model.manipulator import load_manipulator, thesis_manipulator
 from cdpm_twin.model.robot_description import urdf_description
@@ -96,7 +97,8 @@ def test_a_late_subscriber_gets_the_latched_description_and_expiring_markers(tmp
         assert any(j.find('parent').get('link') == frame for j in robot.iter('joint'))
         # markers of a checked command: every one with the configured lifetime (0.5 s)
         probe.wait_for(lambda: probe.check_pub.get_subscription_count() >= 1
-                       and probe.node.count_publishers('markers') >= 1, 20.0, 'discovery')
+                       and probe.node.count_publishers('markers') >= 1, NODE_START_TIMEOUT_S,
+                       'discovery')
         time.sleep(0.5)           # the monitor's marker publisher matched to the probe
         sent = []
 

@@ -26,8 +26,8 @@ from cdpm_twin.model.kinematics import inverse_kinematics
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.nodes.bringup import node_command
 from cdpm_twin.nodes.messages import actuator_names, pose_joint_state, setpoint_message
-from live_helpers import (REPO_ROOT, Twin, node_env, params_path, read_log, spawn_node,
-                          stop_process, wait_until)
+from live_helpers import (NODE_START_TIMEOUT_S, REPO_ROOT, Twin, node_env, params_path, read_log,
+                          spawn_node, stop_process, wait_until)
 from domains import domain
 
 # starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
@@ -109,7 +109,7 @@ class SimProbe:
         rclpy.try_shutdown(context=self.context)
         self.thread.join(timeout=2.0)
 
-    def wait_connected(self, timeout=20.0):
+    def wait_connected(self, timeout=NODE_START_TIMEOUT_S):
         wait_until(lambda: (self.setpoint_pub.get_subscription_count() >= 1
                             and self.node.count_publishers('measured_joint_states') >= 1
                             and self.latest() is not None),
