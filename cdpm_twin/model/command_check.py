@@ -3,15 +3,15 @@
 to it from the last approved pose (`motion.MotionChecker`: no tunnelling).
 
     checker = CommandChecker(manipulator, thresholds)
-    verdict = checker.check(pose)     # safe -> pose becomes the last approved pose
+    verdict = checker.check(pose, start)     # pure: the caller keeps the start pose
 
 Every command is checked along the straight-line motion X(t) = (1 - t) X_start + t X,
 t in [0, 1], with the guarantee of `motion` (safe is proven for limits, collision and both
-singularities; wrench feasibility is checked at the end pose). X_start is the last approved
-pose, or the pose the caller gives (the robot's measured pose); with neither the start pose is
-unknown and nothing is approved (criterion 'start_pose_unknown'). A vetoed command leaves the
-last approved pose unchanged, so the next command is checked from there. Poses in m and rad
-(`pose`).
+singularities; wrench feasibility is checked at the end pose). X_start is the pose the caller
+gives (the gate's last approved or the robot's measured pose); without one the start pose is
+unknown and nothing is approved (criterion 'start_pose_unknown'). The checker keeps no start
+pose: which pose a later command starts from is the gate's decision (`cdpm_twin.gate`).
+Poses in m and rad (`pose`).
 """
 from __future__ import annotations
 
@@ -32,12 +32,12 @@ class CommandVerdict:
     """The verdict on one command; the figures are those of the commanded (end) pose."""
 
     pose: np.ndarray                 # (7,) the commanded pose X
-    start_pose: np.ndarray | None    # (7,) the last approved pose it moves from, or None
+    start_pose: np.ndarray | None    # (7,) the pose it moves from, or None (unknown)
     fast: FastResult                 # every figure of the end pose
-    motion: MotionCheck | None       # the motion check (None: first command, or end unsafe)
+    motion: MotionCheck | None       # the motion check (None: start unknown, or end unsafe)
     manipulator: Manipulator
     thresholds: SafetyThresholds
-    start_source: str = 'approved'   # 'approved', 'given' (e.g. measured) or 'unknown'
+    start_source: str = 'approved'   # 'approved', 'measured' (the caller's label) or 'unknown'
     _report: SafetyReport | None = None
 
     @property
@@ -102,35 +102,24 @@ START_POSE_UNKNOWN_REASON = {
 
 
 class CommandChecker:
-    """Checks a stream of commands; keeps the last approved pose. Not thread-safe."""
+    """Checks commands, each as the motion from the start pose the caller gives; keeps no
+    pose of its own (the gate, `cdpm_twin.gate.command_gate`, owns the start pose). Not
+    thread-safe."""
 
     def __init__(self, manipulator: Manipulator, thresholds: SafetyThresholds | None = None,
                  tolerance: float = DEFAULT_TOLERANCE):
         self.manipulator = manipulator
         self.thresholds = thresholds or SafetyThresholds()
         self._fast = FastChecker(manipulator, self.thresholds)
+        # a memo, not state: its start is the end pose of the last motion checked safe, so
+        # that a stream of approvals costs one new pose evaluation each; any other start is
+        # loaded into it first, so a verdict depends on (start, pose) only
         self._motion = MotionChecker(manipulator, self.thresholds, tolerance)
-        self._approved: np.ndarray | None = None
-        self._before: np.ndarray | None = None     # the last approved pose before `check`
 
     @property
     def fast_checker(self) -> FastChecker:
         """The compiled per-pose check this checker uses (for other poses of the robot)."""
         return self._fast
-
-    @property
-    def last_approved_pose(self) -> np.ndarray | None:
-        return None if self._approved is None else self._approved.copy()
-
-    def reset(self, pose=None) -> None:
-        """Set (or, with None, forget) the last approved pose without a check — e.g. the pose a
-        restarted monitor knows was approved last."""
-        if pose is None:
-            self._approved = None
-            return
-        pose = as_pose_batch(pose)
-        self._motion.reset(pose)
-        self._approved = pose.copy()
 
     def warm_up(self) -> None:
         """Compile (or load from numba's cache) every kernel before the first real command."""
@@ -144,39 +133,24 @@ class CommandChecker:
         `FastChecker.actuator_rates`)."""
         return self._fast.actuator_rates(pose, pose_rate)
 
-    def check(self, pose, start=None) -> CommandVerdict:
-        """Check the command `pose` (7,) as the motion from `start` (7,) if given (e.g. the
-        robot's measured pose), else from the last approved pose; if safe it becomes the last
-        approved pose. With no start at all the verdict is unsafe (start_pose_unknown)."""
+    def check(self, pose, start, start_source: str = 'approved') -> CommandVerdict:
+        """Check the command `pose` (7,) as the motion from `start` (7,), labelled
+        `start_source` ('approved', 'measured', ...); with start None the start pose is
+        unknown and the verdict unsafe (start_pose_unknown). Changes nothing a later check
+        can see."""
         pose = as_pose_batch(pose)
         if pose.shape != (7,):
             raise ValueError(f'CommandChecker.check: expected one pose (7,), got {pose.shape}')
         fast = self._fast.check(pose)
-        source = 'approved'
-        if start is not None:
-            start = as_pose_batch(start).copy()
-            source = 'given'
+        if start is None:
+            start_source = 'unknown'
         else:
-            start = self.last_approved_pose
-            if start is None:
-                source = 'unknown'
+            start = as_pose_batch(start).copy()
         motion = None
         if fast.safe and start is not None:
-            if source == 'given':
+            memo = self._motion.pose
+            if memo is None or not np.array_equal(memo, start):
                 self._motion.reset(start)
             motion = self._motion.check(pose, advance=True)
-        verdict = CommandVerdict(pose, start, fast, motion, self.manipulator, self.thresholds,
-                                 source)
-        self._before = self._approved
-        if verdict.safe:
-            self._approved = pose.copy()
-        elif source == 'given' and self._approved is not None:
-            self._motion.reset(self._approved)   # the next command starts from the approved
-        return verdict
-
-    def undo(self) -> None:
-        """Take back the last `check`'s approval (the caller refused it after all: a rate
-        limit, a failed state write): the last approved pose is the one before it again."""
-        self._approved = self._before
-        if self._approved is not None:
-            self._motion.reset(self._approved)
+        return CommandVerdict(pose, start, fast, motion, self.manipulator, self.thresholds,
+                              start_source)

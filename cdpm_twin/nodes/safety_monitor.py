@@ -1,8 +1,9 @@
 """The safety monitor: the only publisher of `approved_setpoints`.
 
 For every `pose_to_check` (sensor_msgs/JointState, the 7-DOF pose the kinematics node resolved)
-it validates the message again (it trusts no input), runs the safety check of a command
-(`cdpm_twin.model.command_check.CommandChecker`: the pose itself against limits,
+it validates the message again (it trusts no input), asks the gate (`cdpm_twin.gate`: the
+logic without ROS; this node translates messages into its calls) for a decision — the safety
+check of a command (`cdpm_twin.model.command_check.CommandChecker`: the pose itself against limits,
 self-collision, Jacobian and force-closure singularity and wrench feasibility — the figures of
 `check_poses`, compiled — and the motion to it from the last approved pose, so that nothing
 passes through a collision or a singularity between two commands) and then
@@ -42,10 +43,7 @@ Run:
 from __future__ import annotations
 
 import collections
-import errno
-import json
 import math
-import os
 import sys
 import time
 
@@ -66,13 +64,14 @@ from rclpy.qos import qos_profile_system_default
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
+from ..gate.command_gate import CommandGate, GateDecision
+from ..gate.state_file import StateFile, default_state_file
+from ..gate.status import (ERROR, OK, WARN, Status, check_signature, check_statuses,
+                           latency_status, measured_status, start_pose_status)
 from ..model import fast_check, fk_kernel, forward_kinematics, motion
 from ..model.collision import collision_model
-from ..model.command_check import CommandChecker, CommandVerdict
-from ..model.measured_state import MeasuredState
 from ..model.pose import POSE_NAMES
 from ..model.robot_description import urdf_description
-from ..model.rate_limits import ApprovedMotion, RateLimits
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
@@ -145,7 +144,6 @@ PARAMETERS = {
 }
 AUTOSTART_DESCRIPTION = ('Configure and activate at start-up (one command, as before the '
                          'lifecycle); false: start unconfigured and wait for change_state')
-RATE_WINDOW_S = 1.0
 CHECKED_STAMPS_KEPT = 100_000     # 100 s of a 1 kHz stream
 FOREIGN_REPORT_S = 10.0           # a short-lived rogue publisher stays reported this long
 
@@ -210,17 +208,6 @@ MEASURED_TOPIC = 'measured_joint_states'
 MEASURED_QOS = qos_profile_system_default
 
 
-def default_state_file(node_name: str) -> str:
-    """The per-user state file of the monitor named `node_name` (fully qualified):
-    ($XDG_STATE_HOME or ~/.local/state)/cdpm_twin/<name, '/' as '__'>.json."""
-    base = (os.environ.get('XDG_STATE_HOME')
-            or os.path.join(os.path.expanduser('~'), '.local', 'state'))
-    return os.path.join(base, 'cdpm_twin', node_name.strip('/').replace('/', '__') + '.json')
-
-
-STATE_FORMAT = 'cdpm_twin/safety_monitor state 1'
-
-
 def flatten_figures(prefix: str, figures: dict) -> dict[str, str]:
     """Nested figure dicts as flat 'prefix.key[.subkey]' -> text (floats with full precision)."""
     out = {}
@@ -237,99 +224,8 @@ def key_values(values: dict) -> list[KeyValue]:
                      (repr(v) if isinstance(v, float) else str(v))) for k, v in values.items()]
 
 
-def check_figures(verdict: CommandVerdict) -> dict:
-    """The key figures of a command's end pose, for verdicts and /diagnostics."""
-    eps = verdict.clearance_m
-    worst = int(np.argmin(eps))
-    return {'min_clearance_m': float(eps[worst]),
-            'min_clearance_pair': collision_model(verdict.manipulator).pair_names[worst],
-            'sigma_min': float(verdict.fast.sigma_min),
-            'condition_number': float(verdict.fast.condition_number),
-            'force_closure_margin': float(verdict.fast.force_closure_margin)}
-
-
-class _NotReady(Exception):
-    """The kernels are still compiling: the command is vetoed unchecked."""
-
-
-class StateWriteError(Exception):
-    """The state file could not be replaced: the command is not approved."""
-
-
-def check_error_reason(error: Exception) -> dict:
-    message = (str(error) if isinstance(error, StateWriteError)
-               else f'safety check failed: {error}')
-    return {'criterion': 'check_error', 'message': message,
-            'figures': {'error': type(error).__name__}}
-
-
-class StateFileError(Exception):
-    """A state file that is missing or does not hold a valid last approved pose."""
-
-
-def read_state_file(path: str, manipulator_name: str) -> tuple[np.ndarray, str]:
-    """(X (7,), stamp text) of the last approval kept in `path`; StateFileError (its message
-    says what is wrong: 'missing', 'unreadable: ...', 'invalid: ...') otherwise."""
-    try:
-        with open(path, encoding='utf-8') as handle:
-            text = handle.read()
-    except FileNotFoundError:
-        raise StateFileError('missing') from None
-    except OSError as error:
-        raise StateFileError(f'unreadable: {error.strerror or error}') from None
-    try:
-        state = json.loads(text)
-    except ValueError as error:
-        raise StateFileError(f'invalid: not JSON ({error})') from None
-    if not isinstance(state, dict):
-        raise StateFileError('invalid: not a JSON object')
-    if state.get('manipulator') != manipulator_name:
-        raise StateFileError(f"invalid: for the manipulator {state.get('manipulator')!r}, "
-                             f'not {manipulator_name!r}')
-    pose = state.get('pose')
-    if (not isinstance(pose, list) or len(pose) != 7
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pose)
-            or not all(math.isfinite(v) for v in pose)):
-        raise StateFileError('invalid: pose is not 7 finite numbers')
-    return np.array(pose, dtype=float), str(state.get('stamp', ''))
-
-
-class StateRecordWriter:
-    """Keeps one small record (the last approved pose) in a file, replaced in place with one
-    write per approval: a reader (or a restarted monitor) finds the old or the new record,
-    never a mix, whenever the writer is killed.
-
-    The file stays open, and each record is written whole with one pwrite at offset 0,
-    padded to RECORD_BYTES (one page): a SIGKILL takes effect only when the write has
-    returned, so the page holds the old or the new record. ~4 us, against ~70 us for a
-    temporary file renamed over the old one. No fsync: a power loss may leave an old or a torn
-    record; a torn one is invalid JSON, and the monitor then does not know the start pose
-    (fail safe: every command vetoed until the measured state or commissioning gives it).
-    """
-
-    RECORD_BYTES = 4096
-
-    def __init__(self, path: str):
-        self.path = path
-        self._fd = None
-        self._trimmed = False
-
-    def write(self, data: bytes) -> None:
-        if len(data) >= self.RECORD_BYTES:
-            raise OSError(errno.EFBIG, f'state record of {len(data)} bytes', self.path)
-        if self._fd is None:
-            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
-        record = data + b' ' * (self.RECORD_BYTES - 1 - len(data)) + b'\n'
-        if os.pwrite(self._fd, record, 0) != len(record):
-            raise OSError(errno.EIO, 'short write of the state record', self.path)
-        if not self._trimmed:      # a longer file of another format: its tail goes, once
-            os.ftruncate(self._fd, self.RECORD_BYTES)
-            self._trimmed = True
-
-    def close(self) -> None:
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
+# the gate's status levels as DiagnosticStatus levels
+LEVELS = {OK: DiagnosticStatus.OK, WARN: DiagnosticStatus.WARN, ERROR: DiagnosticStatus.ERROR}
 
 
 class SafetyMonitor(LifecycleNode):
@@ -429,30 +325,22 @@ class SafetyMonitor(LifecycleNode):
     def _configure(self) -> None:
         """What configure does (the monitor's whole set-up; StartupError names a bad key)."""
         self._declare_parameters()
-        self._checker = CommandChecker(self._manipulator, self._thresholds)
+        state_file = StateFile(self._state_file, self._manipulator.name, self._frame_id)
+        folder_problem = state_file.make_folder()
+        if folder_problem:
+            self.get_logger().error(f'state file {self._state_file}: {folder_problem}: every '
+                                    'approval will be vetoed')
+        self._gate = CommandGate(self._manipulator, self._thresholds, state_file,
+                                 self._command_timeout_s, self._measured_timeout_s,
+                                 self._start_pose_tolerance)
         # from the cache: loaded here, before subscribing (the first command is not slow);
         # cold: compiled in the background while every command is vetoed as not ready
         self._kernels = KernelReadiness(self._warm_up_kernels,
                                         (fast_check.__file__, motion.__file__,
                                          fk_kernel.__file__), self.get_logger())
-        self._start_pose_problem: str | None = None    # why the state file gave no pose
-        self._start_pose_source = 'none'
-        self._start_pose_stamp = ''
-        try:   # the default place may not exist yet (first start for this user)
-            os.makedirs(os.path.dirname(os.path.abspath(self._state_file)), mode=0o700,
-                        exist_ok=True)
-        except OSError as error:
-            self.get_logger().error(f'state file {self._state_file}: its folder cannot be '
-                                    f'made ({error.strerror}): every approval will be vetoed')
-        self._state_writer = StateRecordWriter(self._state_file)
-        self._state_prefix: str | None = None
-        self._measured = MeasuredState(self._manipulator, self._checker.fast_checker,
-                                       self._measured_timeout_s, self._start_pose_tolerance)
         self._measured_pending = None                  # latest unprocessed measurement
         self._last_measured_process = -math.inf
         self._measured_rejected = 0
-        self._last_motion: ApprovedMotion | None = None     # for the rate limits
-        self._rate_limits = RateLimits(self._manipulator)
         self._last_approved_msg: JointState | None = None   # what a hold repeats
         self._hold_out = False                              # the last message out is a hold
         self._holds = 0
@@ -468,19 +356,10 @@ class SafetyMonitor(LifecycleNode):
                                              hardware_id=self._manipulator.name)
         self._foreign_matches = 0                      # other writers ever on approved_setpoints
         self._last_foreign_time = -math.inf
-        self._state_writes = 0
-        self._state_write_sum_us = 0.0
-        self._state_write_max_us = 0.0
         self._init_start_pose()
         self._sequence = 0                                     # verdicts published
         self._last_verdict = ''                                # 'approved', 'veto', 'rejected'
-        self._counts = collections.Counter()
-        self._arrivals = collections.deque()                  # monotonic times of checks
-        self._last_check_time: float | None = None
-        self._last_check: dict | None = None                   # figures for /diagnostics
-        self._latency_sum_ms = 0.0
-        self._latency_max_ms = 0.0
-        self._latency_last_ms = float('nan')
+        self._counts = collections.Counter()                   # outputs not built
         self._last_marker_time = -math.inf
         self._other_publishers: list[str] = []
         self._last_signature = None
@@ -593,50 +472,23 @@ class SafetyMonitor(LifecycleNode):
         self._initial_pose = np.array(initial, dtype=float) if initial else None
 
     def _init_start_pose(self) -> None:
-        """The last approved pose at start-up: from the state file if it holds one, else the
-        commissioning pose initial_pose; with neither the start pose is unknown until a
-        measured state arrives (every command is vetoed 'start pose unknown' meanwhile)."""
-        log = self.get_logger()
-        try:
-            pose, stamp = read_state_file(self._state_file, self._manipulator.name)
-        except StateFileError as error:
-            self._start_pose_problem = f'state file {self._state_file} {error}'
+        """The last approved pose at start-up (`CommandGate.restore`: the state file's, else
+        the commissioning pose initial_pose, else unknown until a measured state arrives),
+        said in the log."""
+        log, gate = self.get_logger(), self._gate
+        pose = gate.restore(self._initial_pose)
+        if gate.restored_from == 'state_file':
+            log.info(f'last approved pose from {self._state_file} (approval '
+                     f'{gate.restored_stamp}): {pose.tolist()}; the first command is checked '
+                     'as the motion from it unless the measured state says the robot is '
+                     'elsewhere')
+        elif gate.restored_from == 'initial_pose':
+            log.warning(f'{gate.restore_problem}: start pose from the commissioning pose '
+                        f'initial_pose: {pose.tolist()}')
         else:
-            self._checker.reset(pose)
-            self._start_pose_source, self._start_pose_stamp = 'state_file', stamp
-            log.info(f'last approved pose from {self._state_file} (approval {stamp}): '
-                     f'{pose.tolist()}; the first command is checked as the motion from it '
-                     'unless the measured state says the robot is elsewhere')
-            return
-        if self._initial_pose is not None:
-            self._checker.reset(self._initial_pose)
-            self._start_pose_source = 'initial_pose'
-            log.warning(f'{self._start_pose_problem}: start pose from the commissioning pose '
-                        f'initial_pose: {self._initial_pose.tolist()}')
-            return
-        log.warning(f'{self._start_pose_problem}: start pose unknown: every command is vetoed '
-                    f'until a measured state arrives on {MEASURED_TOPIC} or the monitor is '
-                    'commissioned with initial_pose (msg_docs/safety_monitor.md)')
-
-    def _write_state(self, command, stamp: str) -> None:
-        """Keep the pose about to be approved in the state file (before it is published)."""
-        start = time.perf_counter()
-        if self._state_prefix is None:    # the constant part, JSON-escaped once
-            self._state_prefix = json.dumps(
-                {'format': STATE_FORMAT, 'manipulator': self._manipulator.name,
-                 'frame_id': self._frame_id})[:-1] + ', "stamp": "'
-        # repr of a finite float is valid JSON and round-trips exactly (approvals are finite)
-        record = (f'{self._state_prefix}{stamp}", "pose": ['
-                  + ', '.join(map(repr, command.pose.tolist())) + ']}')
-        try:
-            self._state_writer.write(record.encode())
-        except OSError as error:
-            raise StateWriteError(f'state file {self._state_file} not written '
-                                  f'({error.strerror or error}): not approved') from None
-        elapsed_us = (time.perf_counter() - start) * 1e6
-        self._state_writes += 1
-        self._state_write_sum_us += elapsed_us
-        self._state_write_max_us = max(self._state_write_max_us, elapsed_us)
+            log.warning(f'{gate.restore_problem}: start pose unknown: every command is vetoed '
+                        f'until a measured state arrives on {MEASURED_TOPIC} or the monitor is '
+                        'commissioned with initial_pose (msg_docs/safety_monitor.md)')
 
     def destroy_node(self):
         if hasattr(self, '_publisher_watch'):      # configured
@@ -646,7 +498,7 @@ class SafetyMonitor(LifecycleNode):
     def _warm_up_kernels(self) -> None:
         """Every kernel the monitor runs: the command check (pose and motion) and the
         forward kinematics of the measured state."""
-        self._checker.warm_up()
+        self._gate.checker.warm_up()
         forward_kinematics.warm_up()
 
     def _refuse_parameter_change(self, parameters) -> SetParametersResult:
@@ -662,16 +514,6 @@ class SafetyMonitor(LifecycleNode):
                    'monitor with a new parameter file to change them')
 
     # -- the check -----------------------------------------------------------------------------
-    def _check(self, pose: np.ndarray) -> CommandVerdict:
-        """The safety check of one command X (7,): the pose and the motion to it from the last
-        approved pose (`CommandChecker`, which keeps that pose)."""
-        return self._checker.check(pose)
-
-    @property
-    def _last_approved_pose(self) -> np.ndarray | None:
-        """X (7,) of the last approval, or None."""
-        return self._checker.last_approved_pose
-
     def _on_pose_to_check(self, msg: JointState) -> None:
         start = time.perf_counter()
         try:
@@ -685,94 +527,42 @@ class SafetyMonitor(LifecycleNode):
             self._veto_inactive(stamp)
             return
         now = time.monotonic()
-        self._last_check_time = now
-        self._arrivals.append(now)
-        report, reasons, approved = None, [], None
-        try:
-            if not self._kernels.ready:
-                reasons = [self._kernels.not_ready_reason()]
-                raise _NotReady
+        gate = self._gate
+        if self._kernels.ready:
             self._process_measured(force=True)
-            measured_problem = self._measured.problem(now)
-            start_pose = self._measured.start_pose(now, self._checker.last_approved_pose)
-            report = self._checker.check(command.pose, start=start_pose)
-            safe = bool(report.safe)
-            reasons = [] if safe else report.reasons()
-            if measured_problem is not None:    # e.g. a slack cable: nothing is approved
-                reasons = [{'criterion': 'measured_state', 'message': measured_problem,
-                            'figures': {}}] + reasons
-                safe = False
-            rates = None
-            if safe:
-                fast = report.fast
-                positions = fast.actuator_positions
-                rates = (None if command.pose_rate is None else
-                         self._checker.actuator_rates(command.pose, command.pose_rate))
-                violation = self._rate_limits.violation(positions, rates, command.stamp_s,
-                                                        self._last_motion,
-                                                        self._command_timeout_s, now)
-                if violation is not None:
-                    reasons, safe = [violation], False
-            if safe:
-                efforts = np.append(fast.tensions_n, fast.prismatic_force_n)
-                # fail safe: an approval rests on finite figures only (a NaN clearance
-                # compares as 'no collision'); the row holds every figure of the pose
-                if not (np.isfinite(fast.row).all()
-                        and (rates is None or np.isfinite(rates).all())):
-                    raise ArithmeticError('non-finite figures for a pose found safe')
-                approved = setpoint_message(stamp_msg, self._frame_id, positions, rates,
-                                            efforts)
-                # before the approval is published: a restarted monitor knows it
-                self._write_state(command, stamp)
-        except _NotReady:
-            pass
-        except Exception as error:  # noqa: BLE001 - any failure of the check is a veto
-            reasons = [check_error_reason(error)]
-            approved = None
-        if approved is None and not reasons:   # unsafe without a stated reason: still a veto
-            reasons = [check_error_reason(ArithmeticError('pose unsafe, no reason given'))]
-        if approved is not None:
+            decision = gate.check(command.pose, stamp, command.stamp_s, now, command.pose_rate)
+        else:
+            decision = gate.check(command.pose, stamp, command.stamp_s, now,
+                                  not_ready=self._kernels.not_ready_reason())
+        # before the approval is published: a restarted monitor knows it (a failed write
+        # makes it a veto)
+        decision = gate.persist(decision)
+        if decision.approved:
+            approved = setpoint_message(stamp_msg, self._frame_id, decision.positions_m,
+                                        decision.rates_mps, decision.efforts_n)
             self._approved_pub.publish(approved)
             self._publish_driver_outputs(approved)
+            # published: the start of the next motion (a publish that raised commits nothing)
+            gate.commit(decision)
             self._last_approved_msg, self._hold_out = approved, False
             self._approvals += 1
             self._last_approval_stamp = stamp
-            self._last_motion = ApprovedMotion(
-                positions_m=np.asarray(approved.position, dtype=float),
-                rates_mps=None if rates is None else np.asarray(rates, dtype=float),
-                stamp_s=command.stamp_s, arrival_s=now)
         else:
-            if report is not None and report.safe:
-                # a rate limit, non-finite figures or a failed state write refused it after
-                # the check: the checker must not move on from here
-                self._checker.undo()
             self._publish_hold('veto')
         latency_ms = (time.perf_counter() - start) * 1e3
-        self._record_latency(latency_ms)
-        verdict = 'approved' if approved is not None else 'vetoed'
-        self._counts[verdict] += 1
-        for reason in reasons:
-            self._counts[f'vetoed_{reason["criterion"]}'] += 1
-        figures = check_figures(report) if report is not None else {}
-        values = {'stamp': stamp, 'topic': 'pose_to_check',
-                  'check_latency_ms': latency_ms, **figures,
-                  'criteria': ','.join(r['criterion'] for r in reasons)}
-        for k, reason in enumerate(reasons, start=1):
+        gate.record(decision, latency_ms)
+        values = {'stamp': stamp, 'topic': 'pose_to_check', 'check_latency_ms': latency_ms,
+                  **(decision.end.key_figures() if decision.end is not None else {}),
+                  'criteria': ','.join(decision.criteria)}
+        for k, reason in enumerate(decision.reasons, start=1):
             values[f'reason_{k}.criterion'] = reason['criterion']
             values[f'reason_{k}.message'] = reason['message']
             values.update(flatten_figures(f'reason_{k}', reason['figures']))
-        if approved is not None:
-            self._publish_verdict(DiagnosticStatus.OK, 'approved', values)
-        else:
-            self._publish_verdict(DiagnosticStatus.ERROR, f'veto: {reasons[0]["message"]}',
-                                  values)
-        if report is not None:
-            self._publish_clearances(stamp_msg, report)
-            self._last_check = {'report': report, 'reasons': reasons, **figures,
-                                'stamp': stamp}
-            self._maybe_publish_markers(stamp_msg, report)
-        else:
-            self._last_check = {'report': None, 'reasons': reasons, 'stamp': stamp}
+        self._publish_verdict(DiagnosticStatus.OK if decision.approved else DiagnosticStatus.ERROR,
+                              decision.message, values)
+        if decision.end is not None:
+            self._publish_clearances(stamp_msg, decision)
+            self._maybe_publish_markers(stamp_msg, decision)
         self._publish_diagnostics(only_on_change=True)
         self._publish_gate_state(only_on_change=True)
 
@@ -781,8 +571,7 @@ class SafetyMonitor(LifecycleNode):
         unchecked, nothing approved, nothing published on approved_setpoints."""
         message = (f'inactive: the monitor is {self._lifecycle_label} (lifecycle); nothing is '
                    'checked or approved until it is activated')
-        self._counts['vetoed'] += 1
-        self._counts['vetoed_inactive'] += 1
+        self._gate.status.record_inactive_veto()
         self._publish_verdict(DiagnosticStatus.ERROR, f'veto: {message}', {
             'stamp': stamp, 'topic': 'pose_to_check', 'criteria': 'inactive',
             'reason_1.criterion': 'inactive', 'reason_1.message': message})
@@ -815,8 +604,8 @@ class SafetyMonitor(LifecycleNode):
         self._last_measured_process = now
         measured, received = pending
         positions = measured.positions_m
-        sample = self._measured.update(positions[:-1], positions[-1], received,
-                                       measured.rates_mps)
+        sample = self._gate.update_measured(positions[:-1], positions[-1], received,
+                                            measured.rates_mps)
         self._publish_measured(measured.stamp, sample)
 
     def _publish_measured(self, stamp, sample) -> None:
@@ -854,9 +643,11 @@ class SafetyMonitor(LifecycleNode):
             self._tracking_pub.publish(tracking)
 
     # -- hold and gate state -------------------------------------------------------------------
+    # -- hold and gate state -------------------------------------------------------------------
     def _publish_hold(self, why: str) -> None:
-        """One explicit hold after an approval: the last approved positions, zero velocity
-        (a driver that feeds velocity forward must not keep moving on a veto)."""
+        """One explicit hold after an approval (`why`: veto, stale, deactivate, ...): the last
+        approved positions, zero velocity (a driver that feeds velocity forward must not keep
+        moving on a veto)."""
         if self._last_approved_msg is None or self._hold_out:
             return
         last = self._last_approved_msg
@@ -868,7 +659,6 @@ class SafetyMonitor(LifecycleNode):
         self._publish_driver_outputs(hold)
         self._hold_out = True
         self._holds += 1
-        self._counts[f'holds_{why}'] += 1
 
     def _publish_driver_outputs(self, setpoints: JointState) -> None:
         """approved_trajectory (one point: positions, velocities, time_from_start) and
@@ -895,10 +685,10 @@ class SafetyMonitor(LifecycleNode):
                               'or approved')
         if not self._kernels.ready:
             return NOT_READY, self._kernels.message()
-        if self._checker.last_approved_pose is None and self._measured.fresh(now) is None:
+        if not self._gate.start_known(now):
             return START_POSE_UNKNOWN, ('no measured state, no last approved pose, no '
                                         'commissioning pose')
-        age = None if self._last_check_time is None else now - self._last_check_time
+        age = self._gate.status.command_age_s(now)
         if age is None or age > self._command_timeout_s:
             return STREAM_STALE, ('no command yet' if age is None else
                                   f'no command for {age:.2f} s')
@@ -954,8 +744,7 @@ class SafetyMonitor(LifecycleNode):
     def _reject(self, topic: str, stamp: str, reason: str) -> None:
         """Verdict 'rejected: reason' of a malformed message of `topic` stamped `stamp`
         ('sec.nanosec', empty if unknown)."""
-        self._counts['rejected'] += 1
-        self._counts[f'rejected_{topic}'] += 1
+        self._gate.status.record_rejected(topic)
         self._publish_verdict(DiagnosticStatus.ERROR, f'rejected: {reason}',
                               {'stamp': stamp, 'topic': topic, 'reason': reason})
         self.get_logger().warning(f'rejected {topic} ({stamp}): {reason}',
@@ -981,7 +770,7 @@ class SafetyMonitor(LifecycleNode):
         msg.level, msg.message, msg.values = level, message, items
         self._verdict_pub.publish(msg)
 
-    def _publish_clearances(self, stamp, report: CommandVerdict) -> None:
+    def _publish_clearances(self, stamp, decision: GateDecision) -> None:
         if self._clearances_pub.get_subscription_count() == 0:
             # nobody listens: rclpy would still build and serialise 84 names and clearances
             # (~25 us of the callback); published again as soon as a subscriber is matched
@@ -991,10 +780,10 @@ class SafetyMonitor(LifecycleNode):
         msg.header.stamp = stamp
         msg.header.frame_id = self._frame_id
         msg.name = self._pair_names
-        msg.position = report.clearance_m.tolist()
+        msg.position = decision.end.clearance_m.tolist()
         self._clearances_pub.publish(msg)
 
-    def _maybe_publish_markers(self, stamp, report: CommandVerdict) -> None:
+    def _maybe_publish_markers(self, stamp, decision: GateDecision) -> None:
         now = time.monotonic()
         if self._marker_period_s <= 0 or now - self._last_marker_time < self._marker_period_s:
             return
@@ -1004,15 +793,10 @@ class SafetyMonitor(LifecycleNode):
             # stream every marker_period_s); built again as soon as a subscriber is matched
             self._counts['markers_not_subscribed'] += 1
             return
-        self._marker_pub.publish(safety_markers(self._manipulator, report.pose,
-                                                report.clearance_m, self._frame_id, stamp,
+        self._marker_pub.publish(safety_markers(self._manipulator, decision.pose,
+                                                decision.end.clearance_m, self._frame_id, stamp,
                                                 self._marker_worst_pairs,
                                                 self._marker_lifetime_s))
-
-    def _record_latency(self, latency_ms: float) -> None:
-        self._latency_sum_ms += latency_ms
-        self._latency_max_ms = max(self._latency_max_ms, latency_ms)
-        self._latency_last_ms = latency_ms
 
     # -- diagnostics ---------------------------------------------------------------------------
     def _on_timer(self) -> None:
@@ -1051,73 +835,30 @@ class SafetyMonitor(LifecycleNode):
         self._other_publishers = others
 
     def _statuses(self, now: float) -> list[DiagnosticStatus]:
-        hw = self._manipulator.name
-        ok, warn, error = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+        hw, prefix = self._manipulator.name, self._status_prefix
 
         def status(name, level, message, values):
-            return DiagnosticStatus(level=level, name=self._status_prefix + name,
-                                    message=message,
+            return DiagnosticStatus(level=level, name=prefix + name, message=message,
                                     hardware_id=hw, values=key_values(values))
 
+        snap = self._gate.snapshot(now)
+        gate, gate_reason = self._gate_state(now)
+        ok, warn, error = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
         kernel_level = {'ready': ok, 'compiling': warn}.get(self._kernels.state, error)
-        out = [status('kernels', kernel_level, self._kernels.message(),
-                      self._kernels.values())]
-        last = self._last_check
-        report = last['report'] if last else None
-        if report is None:
-            text = 'no command checked yet' if last is None else 'last check failed'
-            if last is not None and last['reasons'] and \
-                    last['reasons'][0]['criterion'] == 'not_ready':
-                text = 'last command not checked: kernels not ready'
-            level = ok if last is None else error
-            out += [status(n, level, text, {}) for n in ('collision', 'singularity', 'limits')]
-        else:
-            thr = self._thresholds
-            fast = report.fast
-            colliding = report.colliding_pairs
-            out.append(status(
-                'collision', error if colliding else ok,
-                'self-collision: ' + ', '.join(colliding) if colliding else 'no self-collision',
-                {'stamp': last['stamp'], 'min_clearance_m': last['min_clearance_m'],
-                 'min_clearance_pair': last['min_clearance_pair'],
-                 'clearance_min_m': thr.clearance_min_m, 'colliding_pairs': len(colliding)}))
-            singular = [text for flag, text in (
-                (bool(fast.jacobian_singular), 'Jacobian singular'),
-                (bool(fast.force_closure_singular), 'force-closure singular')) if flag]
-            out.append(status(
-                'singularity', error if singular else ok,
-                ' and '.join(singular) if singular else 'not singular',
-                {'stamp': last['stamp'], 'sigma_min': last['sigma_min'],
-                 'sigma_min_threshold': thr.sigma_min_threshold,
-                 'condition_number': last['condition_number'],
-                 'force_closure_margin': last['force_closure_margin'],
-                 'force_closure_margin_min': thr.force_closure_margin_min}))
-            limits = [r['figures'].get('limit') or 'along the motion: '
-                      + ', '.join(r['figures'].get('limits', ()))
-                      for r in last['reasons'] if r['criterion'] == 'limit']
-            if bool(fast.wrench_infeasible):
-                limits.append('tensions')
-            lengths = report.cable_lengths_m
-            out.append(status(
-                'limits', error if limits else ok,
-                'limit: ' + ', '.join(limits) if limits else 'within limits',
-                {'stamp': last['stamp'], 's23_m': float(report.pose[6]),
-                 'cable_length_min_m': float(np.min(lengths)),
-                 'cable_length_max_m': float(np.max(lengths)),
-                 'wrench_feasible': bool(fast.wrench_feasible),
-                 'tension_max_n': float(np.max(fast.tensions_n))
-                 if bool(fast.wrench_feasible) else float('nan')}))
-        while self._arrivals and now - self._arrivals[0] > RATE_WINDOW_S:
-            self._arrivals.popleft()
-        age = None if self._last_check_time is None else now - self._last_check_time
-        stale = age is None or age > self._command_timeout_s
+        counts = collections.Counter(snap.counts)
+        gate_statuses = {s.name: s for s in (
+            *check_statuses(snap, self._thresholds), latency_status(snap),
+            start_pose_status(snap, gate == START_POSE_UNKNOWN),
+            measured_status(snap, MEASURED_TOPIC, self._measured_rejected))}
+        out = [status('kernels', kernel_level, self._kernels.message(), self._kernels.values())]
+        out += [self._formatted(gate_statuses[n]) for n in ('collision', 'singularity', 'limits')]
         out.append(status(
-            'command stream', warn if stale else ok,
-            'command stream stale' if stale else 'receiving commands',
-            {'rate_hz': len(self._arrivals) / RATE_WINDOW_S,
-             'last_command_age_s': '' if age is None else age,
-             'command_timeout_s': self._command_timeout_s,
-             'checked': self._counts['approved'] + self._counts['vetoed'],
+            'command stream', warn if snap.stream_stale else ok,
+            'command stream stale' if snap.stream_stale else 'receiving commands',
+            {'rate_hz': snap.rate_hz,
+             'last_command_age_s': ('' if snap.last_command_age_s is None
+                                    else snap.last_command_age_s),
+             'command_timeout_s': self._command_timeout_s, 'checked': snap.checks,
              'received': self._pose_sub.received,
              'unchecked_overload': self._pose_sub.overload + self._pose_sub.lost,
              'lost_in_dds': self._pose_sub.lost,
@@ -1125,65 +866,23 @@ class SafetyMonitor(LifecycleNode):
              'screened_work_max_ms': 1e3 * self._pose_sub.screened_work_max_s,
              'clearances_not_subscribed': self._counts['clearances_not_subscribed'],
              'markers_not_subscribed': self._counts['markers_not_subscribed']}))
-        checks = self._counts['approved'] + self._counts['vetoed']
-        out.append(status(
-            'check latency', ok, 'check latency per command',
-            {'mean_ms': self._latency_sum_ms / checks if checks else float('nan'),
-             'max_ms': self._latency_max_ms if checks else float('nan'),
-             'last_ms': self._latency_last_ms, 'checks': checks}))
-        counts = {k: self._counts[k] for k in (
+        out.append(self._formatted(gate_statuses['check latency']))
+        verdicts = {k: counts[k] for k in (
             'approved', 'vetoed', 'rejected', 'rejected_pose_command',
             'rejected_pose_command_6dof', 'rejected_pose_to_check',
             f'rejected_{REJECTION_TOPIC}')}
-        counts['rejection_notices'] = self._rejection_sub.received
-        counts['rejection_notices_for_checked_commands'] = \
+        verdicts['rejection_notices'] = self._rejection_sub.received
+        verdicts['rejection_notices_for_checked_commands'] = \
             self._counts['rejection_notices_for_checked_commands']
-        counts['rejection_notices_dropped'] = (self._rejection_sub.overload
-                                               + self._rejection_sub.lost)
-        counts.update({k: v for k, v in sorted(self._counts.items())
-                       if k.startswith('vetoed_')})
+        verdicts['rejection_notices_dropped'] = (self._rejection_sub.overload
+                                                 + self._rejection_sub.lost)
+        verdicts.update({k: v for k, v in sorted(counts.items()) if k.startswith('vetoed_')})
         out.append(status('verdicts', ok,
                           f'last verdict: {self._last_verdict}' if self._last_verdict
                           else 'no verdict yet',
-                          {**counts, 'sequence': self._sequence}))
-        gate, gate_reason = self._gate_state(now)
-        if gate == START_POSE_UNKNOWN:
-            start_level, start_text = error, 'start pose unknown: every command is vetoed'
-        elif self._measured.fresh(now) is not None:
-            start_level, start_text = ok, 'the robot\'s measured state'
-        elif self._start_pose_source == 'state_file':
-            start_level, start_text = ok, f'last approved pose from {self._state_file}'
-        elif self._start_pose_source == 'initial_pose':
-            start_level, start_text = ok, 'start pose from the commissioning pose initial_pose'
-        else:
-            start_level, start_text = ok, 'last approved pose of this run'
-        writes = self._state_writes
-        out.append(status(
-            'start pose', start_level, start_text,
-            {'source': self._start_pose_source, 'state_file': self._state_file,
-             'state_file_problem': self._start_pose_problem or '',
-             'state_stamp': self._start_pose_stamp, 'state_writes': writes,
-             'state_write_mean_us': self._state_write_sum_us / writes if writes
-             else float('nan'),
-             'state_write_max_us': self._state_write_max_us if writes else float('nan')}))
-        sample = self._measured.last
-        fresh = self._measured.fresh(now)
-        if sample is None:
-            m_level, m_text = ok, f'no measured state on {MEASURED_TOPIC}'
-        elif fresh is None:
-            m_level, m_text = warn, f'measured state stale (> {self._measured_timeout_s} s)'
-        elif not fresh.consistent:
-            m_level, m_text = error, f'forward kinematics: {fresh.fk.status}'
-        elif not fresh.check.safe:
-            m_level, m_text = error, 'measured state unsafe: ' + ', '.join(fresh.check.failed)
-        else:
-            m_level, m_text = ok, 'measured state safe'
-        out.append(status('measured state', m_level, m_text, {
-            'updates': self._measured.updates, 'inconsistent': self._measured.inconsistent,
-            'ignored': self._measured_rejected,
-            'age_s': '' if sample is None else now - sample.received_s,
-            'fk_status': '' if sample is None else sample.fk.status,
-            'residual_max_m': '' if sample is None else sample.fk.residual_max_m}))
+                          {**verdicts, 'sequence': self._sequence}))
+        out.append(self._formatted(gate_statuses['start pose']))
+        out.append(self._formatted(gate_statuses['measured state']))
         out.append(status('gate', {ACTIVE: ok, HOLDING: warn, STREAM_STALE: warn,
                                    INACTIVE: warn}.get(
             gate, error), f'{gate}: {gate_reason}' if gate_reason else gate, {
@@ -1204,23 +903,18 @@ class SafetyMonitor(LifecycleNode):
         out.append(status('outputs', ok, 'matched subscriptions per output topic', outputs))
         return out
 
+    def _formatted(self, status: Status) -> DiagnosticStatus:
+        """A status of the gate (`cdpm_twin.gate.status`) as a DiagnosticStatus."""
+        return DiagnosticStatus(level=LEVELS[status.level], name=self._status_prefix + status.name,
+                                message=status.message, hardware_id=self._manipulator.name,
+                                values=key_values(status.values))
+
     def _state_signature(self, now: float) -> tuple:
         """What the statuses' levels and messages depend on, cheap to compute on every
         command (building the statuses themselves costs ~0.3 ms)."""
-        last = self._last_check
-        report = last['report'] if last else None
-        if report is None:
-            checked = (last is None,)
-        else:
-            fast = report.fast
-            checked = (tuple(report.colliding_pairs) if fast.collision else (),
-                       bool(fast.jacobian_singular), bool(fast.force_closure_singular),
-                       tuple(r['criterion'] for r in last['reasons']),
-                       bool(fast.wrench_infeasible))
-        age = None if self._last_check_time is None else now - self._last_check_time
-        stale = age is None or age > self._command_timeout_s
-        return (checked, stale, self._last_verdict, tuple(self._other_publishers),
-                self._kernels.state)
+        stale = self._gate.status.stream_stale(now, self._command_timeout_s)
+        return (check_signature(self._gate.status.last), stale, self._last_verdict,
+                tuple(self._other_publishers), self._kernels.state)
 
     def _publish_diagnostics(self, only_on_change: bool = False) -> None:
         now = time.monotonic()

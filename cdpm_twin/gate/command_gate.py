@@ -1,0 +1,278 @@
+"""The safety gate of a command stream, in two phases: `check` decides, `commit` adopts.
+
+    gate = CommandGate(manipulator, thresholds, state_file, command_timeout_s=0.5)
+    gate.restore(initial_pose)                  # the start pose after a restart
+    decision = gate.check(pose, stamp, stamp_s, now_s, pose_rate)   # changes nothing
+    decision = gate.persist(decision)           # the state file, before anything is published
+    if decision.approved and <the node's publishes succeeded>:
+        gate.commit(decision)                   # the start of the next motion
+    gate.record(decision, latency_ms)           # the status snapshot's counters
+
+`check` runs the safety check of the command (`CommandChecker`: the end pose and the straight
+motion to it from the start pose), the measured state's veto and the rate limits, and returns
+a `GateDecision`: approved, or vetoed with every reason (criterion, message, figures), plus
+the setpoints (positions, rates, efforts) and the end pose's figures the node publishes. The
+start pose (`start_pose`) is the robot's measured pose when the gate has approved nothing or
+the robot is farther than start_pose_tolerance from the last approved pose, else the last
+approved pose (the state file's or the commissioning pose after a restart); without either
+every command is vetoed 'start_pose_unknown'. `persist` keeps an approved pose in the state
+file before it is published (msg_docs/safety_monitor.md: a restarted monitor knows where the
+machine was sent, even after SIGKILL); a failed write turns the approval into a veto
+(criterion 'check_error'). A decision never committed (a publish failed) leaves the gate as it
+was: the next command is checked from the old start. Poses in m and rad, times in s
+(monotonic for arrivals, the commands' stamps for the rate limits). Not thread-safe.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..model.collision import collision_model
+from ..model.command_check import CommandChecker, CommandVerdict
+from ..model.manipulator import Manipulator
+from ..model.measured_state import MeasuredSample, MeasuredState
+from ..model.rate_limits import ApprovedMotion, RateLimits
+from ..model.safety import SafetyThresholds
+from .state_file import StateFile, StateFileError, StateWriteError
+from .status import GateStatus, StatusSnapshot
+
+# where the start pose of a restarted gate came from (`CommandGate.restored_from`)
+RESTORED_STATE_FILE = 'state_file'
+RESTORED_INITIAL_POSE = 'initial_pose'
+RESTORED_NONE = 'none'
+
+
+def check_error_reason(error: Exception) -> dict:
+    """The veto reason (criterion 'check_error') of a check that raised or a failed write."""
+    message = (str(error) if isinstance(error, StateWriteError)
+               else f'safety check failed: {error}')
+    return {'criterion': 'check_error', 'message': message,
+            'figures': {'error': type(error).__name__}}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PoseFigures:
+    """The figures of a checked command's end pose that the node publishes."""
+
+    clearance_m: np.ndarray          # (n_pairs,) pair clearances, m
+    min_clearance_m: float
+    min_clearance_pair: str
+    sigma_min: float                 # sigma_min(J)
+    condition_number: float
+    force_closure_margin: float      # in [-1, 1]
+    colliding_pairs: tuple[str, ...]   # clearance <= clearance_min_m
+    collision: bool
+    jacobian_singular: bool
+    force_closure_singular: bool
+    wrench_feasible: bool
+    wrench_infeasible: bool          # the criterion 'wrench' failed
+    tension_max_n: float             # NaN when the wrench is infeasible
+    s23_m: float                     # the stroke
+    cable_length_min_m: float
+    cable_length_max_m: float
+
+    @classmethod
+    def of(cls, verdict: CommandVerdict, pair_names) -> PoseFigures:
+        """The figures of `verdict`'s end pose; pair_names: the collision pairs' names."""
+        fast = verdict.fast
+        eps = fast.clearance_m
+        worst = int(np.argmin(eps))
+        lengths = verdict.cable_lengths_m
+        feasible = bool(fast.wrench_feasible)
+        return cls(eps, float(eps[worst]), pair_names[worst], float(fast.sigma_min),
+                   float(fast.condition_number), float(fast.force_closure_margin),
+                   tuple(verdict.colliding_pairs), bool(fast.collision),
+                   bool(fast.jacobian_singular), bool(fast.force_closure_singular), feasible,
+                   bool(fast.wrench_infeasible),
+                   float(np.max(fast.tensions_n)) if feasible else float('nan'),
+                   float(verdict.pose[6]), float(np.min(lengths)), float(np.max(lengths)))
+
+    def key_figures(self) -> dict:
+        """The key figures a verdict carries (name: value)."""
+        return {'min_clearance_m': self.min_clearance_m,
+                'min_clearance_pair': self.min_clearance_pair,
+                'sigma_min': self.sigma_min, 'condition_number': self.condition_number,
+                'force_closure_margin': self.force_closure_margin}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class GateDecision:
+    """The gate's decision on one command; nothing of the gate changes until `commit`."""
+
+    stamp: str                       # the command's stamp, 'sec.nanosec'
+    stamp_s: float                   # the same in s
+    arrival_s: float                 # monotonic time it was checked at
+    pose: np.ndarray                 # (7,) the commanded pose X
+    approved: bool
+    reasons: tuple[dict, ...]        # every veto reason (criterion, message, figures)
+    start_pose: np.ndarray | None    # (7,) the pose its motion was checked from
+    start_source: str                # 'approved', 'measured', 'unknown' ('' not checked)
+    end: PoseFigures | None = None   # None: not checked (kernels not ready, or it raised)
+    positions_m: np.ndarray | None = None   # (m + 1,) setpoints: cable lengths, stroke
+    rates_mps: np.ndarray | None = None     # (m + 1,) q dot, or None (the command gave none)
+    efforts_n: np.ndarray | None = None     # (m + 1,) tensions then zeta_9 (NaN: infeasible)
+    verdict: CommandVerdict | None = None   # the check itself (reports for markers, tests)
+
+    @property
+    def criteria(self) -> tuple[str, ...]:
+        """The failed criteria, in the order of `reasons`."""
+        return tuple(r['criterion'] for r in self.reasons)
+
+    @property
+    def message(self) -> str:
+        """'approved', or 'veto: <the first reason's message>'."""
+        return 'approved' if self.approved else f'veto: {self.reasons[0]["message"]}'
+
+
+class CommandGate:
+    """The gate of one manipulator: the start pose, the check, the persistence, the status."""
+
+    def __init__(self, manipulator: Manipulator, thresholds: SafetyThresholds | None,
+                 state_file: StateFile, command_timeout_s: float,
+                 measured_timeout_s: float = 0.25, start_pose_tolerance: float = 0.01):
+        self.manipulator = manipulator
+        self.checker = CommandChecker(manipulator, thresholds)
+        self.thresholds = self.checker.thresholds
+        self.state_file = state_file
+        self.command_timeout_s = float(command_timeout_s)   # one stream for the rate limits
+        self.measured = MeasuredState(manipulator, self.checker.fast_checker,
+                                      measured_timeout_s, start_pose_tolerance)
+        self.status = GateStatus()
+        self.pair_names = list(collision_model(manipulator).pair_names)
+        self._rate_limits = RateLimits(manipulator)
+        self._approved: np.ndarray | None = None       # the last approved (committed) pose
+        self._last_motion: ApprovedMotion | None = None    # for the rate limits
+        self.restored_from = RESTORED_NONE
+        self.restore_problem = ''          # why the state file gave no pose ('' if it did)
+        self.restored_stamp = ''           # the stamp of the state file's approval
+
+    # -- the start pose --------------------------------------------------------------------
+    def restore(self, initial_pose=None) -> np.ndarray | None:
+        """The last approved pose at start-up: the state file's if it holds a valid one, else
+        the commissioning pose `initial_pose` (7,) if given, else none (every command is
+        vetoed until a measured state arrives). Sets restored_from, restore_problem and
+        restored_stamp; returns the pose."""
+        try:
+            pose, stamp = self.state_file.read()
+        except StateFileError as error:
+            self.restore_problem = f'state file {self.state_file.path} {error}'
+        else:
+            self._approved, self.restored_stamp = pose, stamp
+            self.restored_from, self.restore_problem = RESTORED_STATE_FILE, ''
+            return pose.copy()
+        if initial_pose is not None:
+            self._approved = np.array(initial_pose, dtype=float)
+            self.restored_from = RESTORED_INITIAL_POSE
+            return self._approved.copy()
+        return None
+
+    @property
+    def last_approved_pose(self) -> np.ndarray | None:
+        """X (7,) of the last committed approval (or the restored pose), or None."""
+        return None if self._approved is None else self._approved.copy()
+
+    def start_pose(self, now_s: float) -> tuple[np.ndarray | None, str]:
+        """(X (7,) or None, 'measured' / 'approved' / 'unknown'): where a command checked at
+        now_s starts from."""
+        measured = self.measured.start_pose(now_s, self._approved)
+        if measured is not None:
+            return measured, 'measured'
+        if self._approved is None:
+            return None, 'unknown'
+        return self._approved.copy(), 'approved'
+
+    def start_known(self, now_s: float) -> bool:
+        """Whether a command now has a start pose (an approval or a fresh measurement)."""
+        return self._approved is not None or self.measured.fresh(now_s) is not None
+
+    def update_measured(self, lengths_m, stroke_m: float, received_s: float,
+                        speeds_mps=None) -> MeasuredSample:
+        """Solve and check one measured state (`MeasuredState.update`)."""
+        return self.measured.update(lengths_m, stroke_m, received_s, speeds_mps)
+
+    # -- the two phases --------------------------------------------------------------------
+    def check(self, pose, stamp: str, stamp_s: float, now_s: float, pose_rate=None,
+              not_ready: dict | None = None) -> GateDecision:
+        """The decision on the command X = pose (7,) stamped `stamp` ('sec.nanosec') /
+        stamp_s (s), with rate X dot = pose_rate (7,) or None, arriving at now_s (monotonic
+        s). not_ready: a veto reason (criterion 'not_ready') when the kernels are not ready:
+        the command is then vetoed unchecked. Changes nothing."""
+        pose = np.asarray(pose, dtype=float)
+        if not_ready is not None:
+            return GateDecision(stamp, stamp_s, now_s, pose, False, (dict(not_ready),), None,
+                                '')
+        verdict = end = positions = rates = efforts = None
+        start, source = None, ''
+        approved = False
+        try:
+            start, source = self.start_pose(now_s)
+            measured_problem = self.measured.problem(now_s)
+            verdict = self.checker.check(pose, start, source)
+            end = PoseFigures.of(verdict, self.pair_names)
+            safe = bool(verdict.safe)
+            reasons = [] if safe else verdict.reasons()
+            if measured_problem is not None:    # e.g. a slack cable: nothing is approved
+                reasons = [{'criterion': 'measured_state', 'message': measured_problem,
+                            'figures': {}}] + reasons
+                safe = False
+            if safe:
+                fast = verdict.fast
+                positions = fast.actuator_positions
+                rates = (None if pose_rate is None
+                         else self.checker.actuator_rates(pose, pose_rate))
+                violation = self._rate_limits.violation(positions, rates, stamp_s,
+                                                        self._last_motion,
+                                                        self.command_timeout_s, now_s)
+                if violation is not None:
+                    reasons, safe = [violation], False
+            if safe:
+                efforts = np.append(fast.tensions_n, fast.prismatic_force_n)
+                # fail safe: an approval rests on finite figures only (a NaN clearance
+                # compares as 'no collision'); the row holds every figure of the pose
+                if not (np.isfinite(fast.row).all()
+                        and (rates is None or np.isfinite(rates).all())):
+                    raise ArithmeticError('non-finite figures for a pose found safe')
+                approved = True
+        except Exception as error:  # noqa: BLE001 - any failure of the check is a veto
+            reasons, approved = [check_error_reason(error)], False
+        if not approved and not reasons:   # unsafe without a stated reason: still a veto
+            reasons = [check_error_reason(ArithmeticError('pose unsafe, no reason given'))]
+        if not approved:
+            positions = rates = efforts = None
+        return GateDecision(stamp, stamp_s, now_s, pose, approved, tuple(reasons), start,
+                            source, end, positions, rates, efforts, verdict)
+
+    def persist(self, decision: GateDecision) -> GateDecision:
+        """Keep an approved decision's pose in the state file, before the node publishes it;
+        the decision as it stands, or (the file not written) a veto 'check_error' saying
+        so. The gate's start pose does not change (that is `commit`)."""
+        if not decision.approved:
+            return decision
+        try:
+            self.state_file.write(decision.pose, decision.stamp)
+        except StateWriteError as error:
+            return dataclasses.replace(decision, approved=False,
+                                       reasons=(check_error_reason(error),),
+                                       positions_m=None, rates_mps=None, efforts_n=None)
+        return decision
+
+    def commit(self, decision: GateDecision) -> None:
+        """Make an approved (and published) decision's pose the start of the next motion and
+        its setpoints the reference of the rate limits."""
+        if not decision.approved:
+            raise ValueError('CommandGate.commit: the decision is a veto')
+        self._approved = decision.pose.copy()
+        self._last_motion = ApprovedMotion(
+            positions_m=np.array(decision.positions_m, dtype=float),
+            rates_mps=None if decision.rates_mps is None
+            else np.array(decision.rates_mps, dtype=float),
+            stamp_s=decision.stamp_s, arrival_s=decision.arrival_s)
+
+    def record(self, decision: GateDecision, latency_ms: float) -> None:
+        """Count a decision (published as a verdict) in the status."""
+        self.status.record_check(decision, latency_ms)
+
+    def snapshot(self, now_s: float) -> StatusSnapshot:
+        """The status as plain data at now_s (monotonic s)."""
+        return self.status.snapshot(now_s, self.command_timeout_s, self)
