@@ -16,7 +16,9 @@ import pytest
 from cdpm_twin.gate.command_gate import CommandGate
 from cdpm_twin.gate.state_file import (STATE_FORMAT, StateFile, StateFileError,
                                        read_state_file)
-from cdpm_twin.gate.status import ERROR, OK, check_statuses, start_pose_status
+from cdpm_twin.gate.recent_set import RecentSet
+from cdpm_twin.gate.status import (ERROR, OK, check_statuses, measured_verdict,
+                                   start_pose_status)
 from cdpm_twin.model.command_check import CommandChecker
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import SafetyThresholds, check_poses
@@ -233,8 +235,8 @@ def test_unknown_start_is_a_veto_until_a_measured_pose_is_adopted(manip, thr, st
     assert check(gate, d_pose(0.05), 3, now_s=2.0).criteria == ('start_pose_unknown',)
 
 
-def test_the_measured_pose_is_the_start_only_when_the_robot_is_elsewhere(manip, thr,
-                                                                        state_path):
+def test_the_measured_pose_is_the_start_only_when_the_robot_is_elsewhere(
+        manip, thr, state_path):
     x0 = d_pose(0.0)
     gate = make_gate(manip, thr, state_path, initial=x0)
     near = x0 + np.array([0.005, 0, 0, 0, 0, 0, 0])      # within start_pose_tolerance
@@ -263,6 +265,30 @@ def test_slack_cable_at_rest_vetoes_every_command(manip, thr, state_path):
     assert not sample.consistent
     decision = check(gate, d_pose(0.05), 1, now_s=10.05)
     assert not decision.approved and decision.criteria[0] == 'measured_state'
+    verdict = measured_verdict(sample, gate.pair_names, '10.000000000')
+    assert verdict.level == ERROR and verdict.message.startswith('forward kinematics: ')
+    assert verdict.values['residual_max_m'] > 1e-3 and 'safe' not in verdict.values
+
+
+def test_measured_verdict_of_a_consistent_pose_has_the_figures_of_check_poses(
+        manip, thr, state_path):
+    gate = make_gate(manip, thr, state_path)
+    for phi, level in ((0.0, OK), (0.2, ERROR)):           # safe, then in collision
+        ref = check_poses(manip, d_pose(phi), thr)
+        q = ref.actuator_positions
+        sample = gate.update_measured(q[:-1], q[-1], received_s=1.0)
+        verdict = measured_verdict(sample, gate.pair_names, '1.000000000')
+        assert verdict.level == level and verdict.values['safe'] is bool(ref.safe)
+        assert verdict.values['min_clearance_m'] == pytest.approx(
+            float(np.min(ref.clearances.clearance_m)), abs=1e-9)
+        assert verdict.values['stamp'] == '1.000000000'
+
+
+def test_recent_set_keeps_the_latest_items():
+    recent = RecentSet(3)
+    for item in ('a', 'b', 'c', 'a', 'd'):
+        recent.add(item)
+    assert 'a' not in recent and all(x in recent for x in 'bcd')
 
 
 # -- the state file -----------------------------------------------------------------------------
@@ -357,8 +383,8 @@ def test_status_snapshot_counts(manip, thr, state_path):
     vetoed = check(gate, d_pose(0.2), 2, now_s=100.1)     # collision
     gate.record(vetoed, 4.0)
     not_ready = gate.check(d_pose(0.05), '3.000000000', 3.0, 100.2,
-                           not_ready={'criterion': 'not_ready', 'message': 'compiling',
-                                      'figures': {}})
+                           unchecked_veto={'criterion': 'not_ready', 'message': 'compiling',
+                                           'figures': {}})
     assert not_ready.end is None and not_ready.verdict is None
     gate.record(not_ready, 0.5)
     gate.status.record_rejected('pose_command')

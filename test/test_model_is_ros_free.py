@@ -47,4 +47,3 @@ def test_no_model_source_mentions_rclpy():
                     if package == 'cdpm_twin.gate':
                         assert not any(f'from {p}' in text or f'import {p}' in text
                                        for p in ROS_MESSAGE_PACKAGES), f'{package}: {name}'
-

@@ -193,15 +193,16 @@ class CommandGate:
 
     # -- the two phases --------------------------------------------------------------------
     def check(self, pose, stamp: str, stamp_s: float, now_s: float, pose_rate=None,
-              not_ready: dict | None = None) -> GateDecision:
+              unchecked_veto: dict | None = None) -> GateDecision:
         """The decision on the command X = pose (7,) stamped `stamp` ('sec.nanosec') /
         stamp_s (s), with rate X dot = pose_rate (7,) or None, arriving at now_s (monotonic
-        s). not_ready: a veto reason (criterion 'not_ready') when the kernels are not ready:
-        the command is then vetoed unchecked. Changes nothing."""
+        s). unchecked_veto: a veto reason that stops the command before any check (the
+        kernels not ready: criterion 'not_ready'; the measurement failed: 'check_error').
+        Changes nothing."""
         pose = np.asarray(pose, dtype=float)
-        if not_ready is not None:
-            return GateDecision(stamp, stamp_s, now_s, pose, False, (dict(not_ready),), None,
-                                '')
+        if unchecked_veto is not None:
+            return GateDecision(stamp, stamp_s, now_s, pose, False, (dict(unchecked_veto),),
+                                None, '')
         verdict = end = positions = rates = efforts = None
         start, source = None, ''
         approved = False

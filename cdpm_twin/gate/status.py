@@ -242,3 +242,26 @@ def check_signature(last: GateDecision | None) -> tuple:
     end = last.end
     return (end.colliding_pairs if end.collision else (), end.jacobian_singular,
             end.force_closure_singular, last.criteria, end.wrench_infeasible)
+
+
+def measured_verdict(sample: MeasuredSample, pair_names, stamp: str) -> Status:
+    """'measured state' of one processed measurement (the `measured_verdict` topic): its
+    forward kinematics and, when consistent, the safety figures of its pose."""
+    fk = sample.fk
+    values = {'stamp': stamp, 'fk_status': fk.status, 'fk_reason': fk.reason,
+              'residual_rms_m': fk.residual_rms_m, 'residual_max_m': fk.residual_max_m,
+              'fk_sigma_min': fk.sigma_min, 'fk_iterations': fk.iterations}
+    if not sample.consistent:
+        return Status('measured state', ERROR, f'forward kinematics: {fk.status}', values)
+    check = sample.check
+    eps = check.clearance_m
+    worst = int(eps.argmin())
+    values.update({'safe': bool(check.safe), 'failed': ','.join(check.failed),
+                   'min_clearance_m': float(eps[worst]),
+                   'min_clearance_pair': pair_names[worst],
+                   'sigma_min': float(check.sigma_min),
+                   'force_closure_margin': float(check.force_closure_margin)})
+    if check.safe:
+        return Status('measured state', OK, 'measured state safe', values)
+    return Status('measured state', ERROR,
+                  'measured state unsafe: ' + ', '.join(check.failed), values)

@@ -1,38 +1,18 @@
 """The safety monitor: the only publisher of `approved_setpoints`.
 
 For every `pose_to_check` (sensor_msgs/JointState, the 7-DOF pose the kinematics node resolved)
-it validates the message again (it trusts no input), asks the gate (`cdpm_twin.gate`: the
-logic without ROS; this node translates messages into its calls) for a decision — the safety
-check of a command (`cdpm_twin.model.command_check.CommandChecker`: the pose itself against limits,
-self-collision, Jacobian and force-closure singularity and wrench feasibility — the figures of
-`check_poses`, compiled — and the motion to it from the last approved pose, so that nothing
-passes through a collision or a singularity between two commands) and then
-- on pass: publishes `approved_setpoints`, computed here from the checked pose (it never
-  forwards the kinematics node's candidates), and a verdict OK 'approved';
-- on failure: publishes nothing on `approved_setpoints` (the last approved setpoints stand) and
-  a verdict ERROR 'veto: <first reason>' with every reason's figures;
-- always: `clearances` (the 84 pair clearances; lazily, only while some node subscribes),
-  throttled `markers`, counters for /diagnostics.
-A malformed command gets a verdict ERROR 'rejected: <what is wrong>' here: a malformed
-`pose_to_check` from this node's own validation, a malformed `pose_command` /
-`pose_command_6dof` from the notice on `rejected_commands` of the kinematics node, which
-validates every command and drops the malformed ones (`messages.rejection_notice`; a notice
-that is itself malformed is rejected with topic `rejected_commands`).
-
-/diagnostics (at least every diagnostics_period_s and on every change of a status' level or
-message): collision, singularity, limits (of the last checked command), command stream (rate,
-stale after command_timeout_s), check latency, verdict counts, and whether another node
-publishes on approved_setpoints.
-
-Where the robot is (a command is approved only as a motion from a known pose), in this
-order: the robot's measured pose (forward kinematics of `measured_joint_states`) while it is
-fresh; the last approved pose, kept in the state file across restarts (on by default, in a
-per-user place keyed by the node's name; replaced atomically before each approval is
-published); the commissioning pose `initial_pose`. With none of them every command is vetoed
-'start pose unknown' (msg_docs/safety_monitor.md, commissioning). Commanded and implied
-actuator speeds are held to the manipulator's rate limits. `gate_state` tells drivers what
-the gate is doing (cdpm_twin/nodes/gate_state.py); after a veto or when the stream goes stale
-one explicit hold (the last approved positions, zero velocity) goes out on approved_setpoints.
+it validates the message again (it trusts no input) and asks the gate for its decision
+(`cdpm_twin.gate.command_gate.CommandGate`, no ROS there: the check of the pose and of the
+motion to it from where the robot is, the measured state, the rate limits; the start pose and
+its state file; the status). This node translates: messages into calls, the decision into
+messages. On pass: `approved_setpoints` (computed from the checked pose, never forwarded),
+the driver-facing copies and a verdict OK 'approved'; on failure nothing on
+`approved_setpoints` but one explicit hold, and a verdict ERROR 'veto: <first reason>' with
+every reason's figures; always `clearances` and `markers` (only while subscribed),
+/diagnostics and `gate_state` (cdpm_twin/nodes/gate_state.py). A malformed command gets a
+verdict ERROR 'rejected: <what is wrong>': a malformed `pose_to_check` from this node's own
+validation, a malformed `pose_command` / `pose_command_6dof` from the kinematics node's notice
+on `rejected_commands` (`messages.rejection_notice`).
 
 Thresholds and every other parameter are read-only: set at start-up from the parameter file,
 refused at run time. A bad parameter file stops start-up with one line naming the key and exit
@@ -48,26 +28,24 @@ import sys
 import time
 
 import numpy as np
-from rclpy.event_handler import QoSSubscriptionEventType
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from builtin_interfaces.msg import Duration, Time
+from builtin_interfaces.msg import Time
 from std_msgs.msg import Float64MultiArray, String
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 from rclpy.qos import qos_profile_system_default
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from ..gate.command_gate import CommandGate, GateDecision
+from ..gate.command_gate import CommandGate, GateDecision, check_error_reason
 from ..gate.state_file import StateFile, default_state_file
-from ..gate.status import (ERROR, OK, WARN, Status, check_signature, check_statuses,
-                           latency_status, measured_status, start_pose_status)
+from ..gate.recent_set import RecentSet
+from ..gate.status import (check_signature, check_statuses, latency_status, measured_status,
+                           measured_verdict, start_pose_status)
 from ..model import fast_check, fk_kernel, forward_kinematics, motion
 from ..model.collision import collision_model
 from ..model.pose import POSE_NAMES
@@ -80,8 +58,11 @@ from .gate_state import (ACTIVE, GATE_STATE_PERIOD_S, GATE_STATE_QOS, GATE_STATE
                          gate_state_message, gid_hex)
 from .kernel_readiness import KernelReadiness
 from .markers import safety_markers
+from .monitor_outputs import (diagnostic_status, hold_message, key_values, trajectory_message,
+                              verdict_values)
 from .parameters import declare_table
 from .node_runner import StartupError, spin_node
+from .publisher_watch import PublisherWatch
 from .messages import (REJECTION_TOPIC, MalformedCommand, actuator_names, client_text,
                        error_stamp, notice_stamp, parse_pose_joint_state, parse_rejection_notice,
                        parse_setpoints, screen_joint_state, setpoint_message, stamp_text)
@@ -148,84 +129,10 @@ CHECKED_STAMPS_KEPT = 100_000     # 100 s of a 1 kHz stream
 FOREIGN_REPORT_S = 10.0           # a short-lived rogue publisher stays reported this long
 
 
-class PublisherWatch:
-    """DDS's count of writers ever matched on a topic, from a best-effort reader of this
-    node's own that is never taken from (not in any executor: no wake-ups, no copies) and
-    whose subscription-matched status is polled (~5 us)."""
-
-    def __init__(self, node: Node, topic: str):
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.BEST_EFFORT)
-        with node.handle:
-            self._reader = _rclpy.Subscription(node.handle, JointState,
-                                               node.resolve_topic_name(topic),
-                                               qos.get_c_qos_profile())
-        with self._reader:
-            self._event = _rclpy.EventHandle(self._reader,
-                                             QoSSubscriptionEventType.RCL_SUBSCRIPTION_MATCHED)
-        self._total = 0
-        self._seen = 1        # this node's own writer
-
-    def new_foreign_matches(self) -> int:
-        """Writers other than this node's own matched since the last call."""
-        with self._event:
-            info = self._event.take_event()
-        if info is not None:
-            self._total = max(self._total, int(info.total_count))
-        new = max(0, self._total - self._seen)
-        self._seen = max(self._seen, self._total)
-        return new
-
-    def destroy(self) -> None:
-        """Before the node is destroyed (rcl wants its entities gone first)."""
-        self._event.destroy_when_not_in_use()
-        self._reader.destroy_when_not_in_use()
-
-
-class RecentSet:
-    """The last `size` items added, for membership tests (bounded memory)."""
-
-    def __init__(self, size: int):
-        self._items: set = set()
-        self._order: collections.deque = collections.deque()
-        self._size = size
-
-    def add(self, item) -> None:
-        if item in self._items:
-            return
-        self._items.add(item)
-        self._order.append(item)
-        if len(self._order) > self._size:
-            self._items.discard(self._order.popleft())
-
-    def __contains__(self, item) -> bool:
-        return item in self._items
-
-
 # the robot's measured joint state, as a ros2_control joint_state_broadcaster publishes it
 # (SystemDefaultsQoS: reliable, transient local, depth 1 on Fast DDS)
 MEASURED_TOPIC = 'measured_joint_states'
 MEASURED_QOS = qos_profile_system_default
-
-
-def flatten_figures(prefix: str, figures: dict) -> dict[str, str]:
-    """Nested figure dicts as flat 'prefix.key[.subkey]' -> text (floats with full precision)."""
-    out = {}
-    for key, value in figures.items():
-        if isinstance(value, dict):
-            out.update(flatten_figures(f'{prefix}.{key}', value))
-        else:
-            out[f'{prefix}.{key}'] = repr(value) if isinstance(value, float) else str(value)
-    return out
-
-
-def key_values(values: dict) -> list[KeyValue]:
-    return [KeyValue(key=str(k), value=v if isinstance(v, str) else
-                     (repr(v) if isinstance(v, float) else str(v))) for k, v in values.items()]
-
-
-# the gate's status levels as DiagnosticStatus levels
-LEVELS = {OK: DiagnosticStatus.OK, WARN: DiagnosticStatus.WARN, ERROR: DiagnosticStatus.ERROR}
 
 
 class SafetyMonitor(LifecycleNode):
@@ -528,12 +435,14 @@ class SafetyMonitor(LifecycleNode):
             return
         now = time.monotonic()
         gate = self._gate
-        if self._kernels.ready:
-            self._process_measured(force=True)
-            decision = gate.check(command.pose, stamp, command.stamp_s, now, command.pose_rate)
-        else:
-            decision = gate.check(command.pose, stamp, command.stamp_s, now,
-                                  not_ready=self._kernels.not_ready_reason())
+        unchecked = None if self._kernels.ready else self._kernels.not_ready_reason()
+        if unchecked is None:
+            try:     # the newest measurement first: it may say the robot is elsewhere
+                self._process_measured(force=True)
+            except Exception as error:  # noqa: BLE001 - a failed measurement is a veto
+                unchecked = check_error_reason(error)
+        decision = gate.check(command.pose, stamp, command.stamp_s, now, command.pose_rate,
+                              unchecked_veto=unchecked)
         # before the approval is published: a restarted monitor knows it (a failed write
         # makes it a veto)
         decision = gate.persist(decision)
@@ -551,15 +460,8 @@ class SafetyMonitor(LifecycleNode):
             self._publish_hold('veto')
         latency_ms = (time.perf_counter() - start) * 1e3
         gate.record(decision, latency_ms)
-        values = {'stamp': stamp, 'topic': 'pose_to_check', 'check_latency_ms': latency_ms,
-                  **(decision.end.key_figures() if decision.end is not None else {}),
-                  'criteria': ','.join(decision.criteria)}
-        for k, reason in enumerate(decision.reasons, start=1):
-            values[f'reason_{k}.criterion'] = reason['criterion']
-            values[f'reason_{k}.message'] = reason['message']
-            values.update(flatten_figures(f'reason_{k}', reason['figures']))
         self._publish_verdict(DiagnosticStatus.OK if decision.approved else DiagnosticStatus.ERROR,
-                              decision.message, values)
+                              decision.message, verdict_values(decision, latency_ms))
         if decision.end is not None:
             self._publish_clearances(stamp_msg, decision)
             self._maybe_publish_markers(stamp_msg, decision)
@@ -610,31 +512,13 @@ class SafetyMonitor(LifecycleNode):
 
     def _publish_measured(self, stamp, sample) -> None:
         stamp_msg = Time(sec=stamp[0], nanosec=stamp[1])
-        fk = sample.fk
-        values = {'stamp': f'{stamp[0]}.{stamp[1]:09d}', 'fk_status': fk.status,
-                  'fk_reason': fk.reason, 'residual_rms_m': fk.residual_rms_m,
-                  'residual_max_m': fk.residual_max_m, 'fk_sigma_min': fk.sigma_min,
-                  'fk_iterations': fk.iterations}
         if sample.consistent:
-            pose_msg = JointState(name=list(POSE_NAMES), position=fk.pose.tolist())
+            pose_msg = JointState(name=list(POSE_NAMES), position=sample.fk.pose.tolist())
             pose_msg.header.stamp, pose_msg.header.frame_id = stamp_msg, self._frame_id
             self._measured_pose_pub.publish(pose_msg)
-            check = sample.check
-            eps = check.clearance_m
-            worst = int(np.argmin(eps))
-            values.update({'safe': bool(check.safe), 'failed': ','.join(check.failed),
-                           'min_clearance_m': float(eps[worst]),
-                           'min_clearance_pair': self._pair_names[worst],
-                           'sigma_min': float(check.sigma_min),
-                           'force_closure_margin': float(check.force_closure_margin)})
-            level = DiagnosticStatus.OK if check.safe else DiagnosticStatus.ERROR
-            text = ('measured state safe' if check.safe else
-                    'measured state unsafe: ' + ', '.join(check.failed))
-        else:
-            level, text = DiagnosticStatus.ERROR, f'forward kinematics: {fk.status}'
-        self._measured_verdict_pub.publish(DiagnosticStatus(
-            level=level, name=self._status_prefix + 'measured state', message=text,
-            hardware_id=self._manipulator.name, values=key_values(values)))
+        self._measured_verdict_pub.publish(diagnostic_status(
+            measured_verdict(sample, self._pair_names, f'{stamp[0]}.{stamp[1]:09d}'),
+            self._status_prefix, self._manipulator.name))
         if self._last_approved_msg is not None:
             error = np.asarray(self._last_approved_msg.position) - sample.positions_m
             tracking = JointState(name=list(actuator_names(self._manipulator.cable_count)),
@@ -643,18 +527,13 @@ class SafetyMonitor(LifecycleNode):
             self._tracking_pub.publish(tracking)
 
     # -- hold and gate state -------------------------------------------------------------------
-    # -- hold and gate state -------------------------------------------------------------------
     def _publish_hold(self, why: str) -> None:
         """One explicit hold after an approval (`why`: veto, stale, deactivate, ...): the last
         approved positions, zero velocity (a driver that feeds velocity forward must not keep
         moving on a veto)."""
         if self._last_approved_msg is None or self._hold_out:
             return
-        last = self._last_approved_msg
-        hold = JointState(name=list(last.name), position=list(last.position),
-                          velocity=[0.0] * len(last.position), effort=list(last.effort))
-        hold.header.stamp = self.get_clock().now().to_msg()
-        hold.header.frame_id = last.header.frame_id
+        hold = hold_message(self._last_approved_msg, self.get_clock().now().to_msg())
         self._approved_pub.publish(hold)
         self._publish_driver_outputs(hold)
         self._hold_out = True
@@ -666,16 +545,7 @@ class SafetyMonitor(LifecycleNode):
         counts are looked up by the timer, every GATE_STATE_PERIOD_S: two C calls fewer per
         command; a subscriber that just joined misses at most that much)."""
         if self._driver_subscribers[0]:
-            point = JointTrajectoryPoint(positions=list(setpoints.position),
-                                         velocities=list(setpoints.velocity))
-            seconds = self._time_from_start_s
-            point.time_from_start = Duration(sec=int(seconds),
-                                             nanosec=int(round((seconds % 1.0) * 1e9)))
-            trajectory = JointTrajectory(joint_names=list(setpoints.name), points=[point])
-            # stamp zero: "start now" for joint_trajectory_controller (a command's stamp is
-            # in the past by the time it arrives, and the controller would skip the point)
-            trajectory.header.frame_id = setpoints.header.frame_id
-            self._trajectory_pub.publish(trajectory)
+            self._trajectory_pub.publish(trajectory_message(setpoints, self._time_from_start_s))
         if self._driver_subscribers[1]:
             self._positions_pub.publish(Float64MultiArray(data=list(setpoints.position)))
 
@@ -841,6 +711,9 @@ class SafetyMonitor(LifecycleNode):
             return DiagnosticStatus(level=level, name=prefix + name, message=message,
                                     hardware_id=hw, values=key_values(values))
 
+        def gate_status(name):
+            return diagnostic_status(gate_statuses[name], prefix, hw)
+
         snap = self._gate.snapshot(now)
         gate, gate_reason = self._gate_state(now)
         ok, warn, error = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -851,7 +724,7 @@ class SafetyMonitor(LifecycleNode):
             start_pose_status(snap, gate == START_POSE_UNKNOWN),
             measured_status(snap, MEASURED_TOPIC, self._measured_rejected))}
         out = [status('kernels', kernel_level, self._kernels.message(), self._kernels.values())]
-        out += [self._formatted(gate_statuses[n]) for n in ('collision', 'singularity', 'limits')]
+        out += [gate_status(n) for n in ('collision', 'singularity', 'limits')]
         out.append(status(
             'command stream', warn if snap.stream_stale else ok,
             'command stream stale' if snap.stream_stale else 'receiving commands',
@@ -866,7 +739,7 @@ class SafetyMonitor(LifecycleNode):
              'screened_work_max_ms': 1e3 * self._pose_sub.screened_work_max_s,
              'clearances_not_subscribed': self._counts['clearances_not_subscribed'],
              'markers_not_subscribed': self._counts['markers_not_subscribed']}))
-        out.append(self._formatted(gate_statuses['check latency']))
+        out.append(gate_status('check latency'))
         verdicts = {k: counts[k] for k in (
             'approved', 'vetoed', 'rejected', 'rejected_pose_command',
             'rejected_pose_command_6dof', 'rejected_pose_to_check',
@@ -881,8 +754,8 @@ class SafetyMonitor(LifecycleNode):
                           f'last verdict: {self._last_verdict}' if self._last_verdict
                           else 'no verdict yet',
                           {**verdicts, 'sequence': self._sequence}))
-        out.append(self._formatted(gate_statuses['start pose']))
-        out.append(self._formatted(gate_statuses['measured state']))
+        out.append(gate_status('start pose'))
+        out.append(gate_status('measured state'))
         out.append(status('gate', {ACTIVE: ok, HOLDING: warn, STREAM_STALE: warn,
                                    INACTIVE: warn}.get(
             gate, error), f'{gate}: {gate_reason}' if gate_reason else gate, {
@@ -902,12 +775,6 @@ class SafetyMonitor(LifecycleNode):
                                self._marker_pub)}
         out.append(status('outputs', ok, 'matched subscriptions per output topic', outputs))
         return out
-
-    def _formatted(self, status: Status) -> DiagnosticStatus:
-        """A status of the gate (`cdpm_twin.gate.status`) as a DiagnosticStatus."""
-        return DiagnosticStatus(level=LEVELS[status.level], name=self._status_prefix + status.name,
-                                message=status.message, hardware_id=self._manipulator.name,
-                                values=key_values(status.values))
 
     def _state_signature(self, now: float) -> tuple:
         """What the statuses' levels and messages depend on, cheap to compute on every
