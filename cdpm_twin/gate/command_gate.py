@@ -25,6 +25,7 @@ was: the next command is checked from the old start. Poses in m and rad, times i
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -51,42 +52,50 @@ def check_error_reason(error: Exception) -> dict:
             'figures': {'error': type(error).__name__}}
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
 class PoseFigures:
-    """The figures of a checked command's end pose that the node publishes."""
+    """The figures of a checked command's end pose that the node publishes: the verdict's
+    key figures at once (every command), the rest when first asked (/diagnostics)."""
 
-    clearance_m: np.ndarray          # (n_pairs,) pair clearances, m
-    min_clearance_m: float
-    min_clearance_pair: str
-    sigma_min: float                 # sigma_min(J)
-    condition_number: float
-    force_closure_margin: float      # in [-1, 1]
-    colliding_pairs: tuple[str, ...]   # clearance <= clearance_min_m
-    collision: bool
-    jacobian_singular: bool
-    force_closure_singular: bool
-    wrench_feasible: bool
-    wrench_infeasible: bool          # the criterion 'wrench' failed
-    tension_max_n: float             # NaN when the wrench is infeasible
-    s23_m: float                     # the stroke
-    cable_length_min_m: float
-    cable_length_max_m: float
+    def __init__(self, verdict: CommandVerdict, pair_names):
+        fast = self._fast = verdict.fast
+        self._verdict = verdict
+        self.clearance_m: np.ndarray = fast.clearance_m     # (n_pairs,) pair clearances, m
+        worst = int(np.argmin(self.clearance_m))
+        self.min_clearance_m = float(self.clearance_m[worst])
+        self.min_clearance_pair: str = pair_names[worst]
+        self.sigma_min = float(fast.sigma_min)               # sigma_min(J)
+        self.condition_number = float(fast.condition_number)
+        self.force_closure_margin = float(fast.force_closure_margin)   # in [-1, 1]
+        self.collision = bool(fast.collision)
+        self.jacobian_singular = bool(fast.jacobian_singular)
+        self.force_closure_singular = bool(fast.force_closure_singular)
+        self.wrench_feasible = bool(fast.wrench_feasible)
+        self.wrench_infeasible = bool(fast.wrench_infeasible)   # the criterion 'wrench' failed
 
-    @classmethod
-    def of(cls, verdict: CommandVerdict, pair_names) -> PoseFigures:
-        """The figures of `verdict`'s end pose; pair_names: the collision pairs' names."""
-        fast = verdict.fast
-        eps = fast.clearance_m
-        worst = int(np.argmin(eps))
-        lengths = verdict.cable_lengths_m
-        feasible = bool(fast.wrench_feasible)
-        return cls(eps, float(eps[worst]), pair_names[worst], float(fast.sigma_min),
-                   float(fast.condition_number), float(fast.force_closure_margin),
-                   tuple(verdict.colliding_pairs), bool(fast.collision),
-                   bool(fast.jacobian_singular), bool(fast.force_closure_singular), feasible,
-                   bool(fast.wrench_infeasible),
-                   float(np.max(fast.tensions_n)) if feasible else float('nan'),
-                   float(verdict.pose[6]), float(np.min(lengths)), float(np.max(lengths)))
+    @functools.cached_property
+    def colliding_pairs(self) -> tuple[str, ...]:
+        """The pairs with clearance <= clearance_min_m."""
+        return tuple(self._verdict.colliding_pairs)
+
+    @property
+    def tension_max_n(self) -> float:
+        """The largest cable tension, N (NaN when the wrench is infeasible)."""
+        return float(np.max(self._fast.tensions_n)) if self.wrench_feasible else float('nan')
+
+    @property
+    def s23_m(self) -> float:
+        """The stroke, m."""
+        return float(self._verdict.pose[6])
+
+    @property
+    def cable_length_min_m(self) -> float:
+        """The shortest cable, m."""
+        return float(np.min(self._verdict.cable_lengths_m))
+
+    @property
+    def cable_length_max_m(self) -> float:
+        """The longest cable, m."""
+        return float(np.max(self._verdict.cable_lengths_m))
 
     def key_figures(self) -> dict:
         """The key figures a verdict carries (name: value)."""
@@ -210,7 +219,7 @@ class CommandGate:
             start, source = self.start_pose(now_s)
             measured_problem = self.measured.problem(now_s)
             verdict = self.checker.check(pose, start, source)
-            end = PoseFigures.of(verdict, self.pair_names)
+            end = PoseFigures(verdict, self.pair_names)
             safe = bool(verdict.safe)
             reasons = [] if safe else verdict.reasons()
             if measured_problem is not None:    # e.g. a slack cable: nothing is approved
