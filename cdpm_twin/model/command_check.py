@@ -1,6 +1,6 @@
 """The safety check of one command, as the safety monitor runs it: the commanded pose itself
 (every criterion of `safety.check_poses`, compiled: `fast_check.FastChecker`) and the motion
-to it from the last approved pose (`motion.MotionChecker`: no tunnelling).
+to it from a given start pose (`motion.MotionChecker`: no tunnelling).
 
     checker = CommandChecker(manipulator, thresholds)
     verdict = checker.check(pose, start)     # pure: the caller keeps the start pose
