@@ -2,7 +2,7 @@
 
 `GateStatus` counts what the gate decided (approved, vetoed and vetoed_<criterion>, rejected
 and rejected_<topic>) and keeps the latest decision, the check latency and the arrival times
-of the last RATE_WINDOW_S; `GateStatus.snapshot` freezes it, with the gate's start pose and
+of the last RATE_WINDOW_S; `CommandGate.snapshot` freezes it, with the gate's start pose and
 measured state, into a `StatusSnapshot`. The `*_status` functions turn a snapshot into the
 gate's /diagnostics statuses as `Status` (name, level, message, values): the node formats
 them into diagnostic_msgs/DiagnosticStatus (msg_docs/topics.md, /diagnostics). Levels are
@@ -15,10 +15,11 @@ import dataclasses
 import math
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:     # (no import at run time: command_gate imports this module)
+from .decision import GateDecision
+
+if TYPE_CHECKING:     # annotations only
     from ..model.measured_state import MeasuredSample
     from ..model.safety import SafetyThresholds
-    from .command_gate import CommandGate, GateDecision
 
 OK, WARN, ERROR = 0, 1, 2       # the levels of diagnostic_msgs/DiagnosticStatus
 RATE_WINDOW_S = 1.0             # the command rate is counted over this window
@@ -37,7 +38,7 @@ class Status:
 
 @dataclasses.dataclass(frozen=True)
 class StatusSnapshot:
-    """The gate's status at one moment (`GateStatus.snapshot`)."""
+    """The gate's status at one moment (`CommandGate.snapshot`)."""
 
     counts: dict                     # approved, vetoed, vetoed_<criterion>, rejected, ...
     checks: int                      # commands checked (approved + vetoed)
@@ -119,28 +120,18 @@ class GateStatus:
             self._arrivals.popleft()
         return len(self._arrivals) / RATE_WINDOW_S
 
-    def snapshot(self, now_s: float, command_timeout_s: float,
-                 gate: CommandGate) -> StatusSnapshot:
-        """The status with `gate`'s start pose, state file and measured state at now_s."""
+    def figures(self, now_s: float, command_timeout_s: float) -> dict:
+        """The counters' part of a `StatusSnapshot` at now_s (`CommandGate.snapshot` adds
+        the start pose, the state file and the measured state)."""
         checks = self.checks
-        writes = gate.state_file.writes
-        measured = gate.measured
-        return StatusSnapshot(
+        return dict(
             counts=dict(self.counts), checks=checks, rate_hz=self.rate_hz(now_s),
             last_command_age_s=self.command_age_s(now_s),
             stream_stale=self.stream_stale(now_s, command_timeout_s),
             command_timeout_s=command_timeout_s,
             latency_mean_ms=self.latency_sum_ms / checks if checks else math.nan,
             latency_max_ms=self.latency_max_ms if checks else math.nan,
-            latency_last_ms=self.latency_last_ms, last=self.last,
-            start_known=gate.start_known(now_s), restored_from=gate.restored_from,
-            restore_problem=gate.restore_problem, restored_stamp=gate.restored_stamp,
-            state_file=gate.state_file.path, state_writes=writes,
-            state_write_mean_us=gate.state_file.write_sum_us / writes if writes else math.nan,
-            state_write_max_us=gate.state_file.write_max_us if writes else math.nan,
-            measured_last=measured.last, measured_fresh=measured.fresh(now_s),
-            measured_timeout_s=measured.timeout_s, measured_updates=measured.updates,
-            measured_inconsistent=measured.inconsistent, measured_now_s=now_s)
+            latency_last_ms=self.latency_last_ms, last=self.last)
 
 
 def check_statuses(snap: StatusSnapshot, thresholds: SafetyThresholds) -> list[Status]:

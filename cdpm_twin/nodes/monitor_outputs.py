@@ -8,7 +8,7 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from ..gate.command_gate import GateDecision
+from ..gate.decision import GateDecision
 from ..gate.status import ERROR, OK, WARN, Status
 
 # the gate's status levels as DiagnosticStatus levels

@@ -41,7 +41,8 @@ from rclpy.qos import qos_profile_system_default
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from ..gate.command_gate import CommandGate, GateDecision, check_error_reason
+from ..gate.command_gate import CommandGate, check_error_reason
+from ..gate.decision import GateDecision
 from ..gate.state_file import StateFile, default_state_file
 from ..gate.recent_set import RecentSet
 from ..gate.status import (check_signature, check_statuses, latency_status, measured_status,
