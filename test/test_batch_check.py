@@ -10,7 +10,7 @@ import itertools
 import numpy as np
 import pytest
 
-from cdpm_twin.model import batch_check, fast_check
+from cdpm_twin.model import batch_check, fast_check, tolerances
 from cdpm_twin.model.fast_check import FastChecker
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import SafetyThresholds
@@ -150,7 +150,7 @@ def test_unknown_kernel_is_refused(manipulator, poses):
 
 
 def test_tolerance_sanity():
-    assert batch_check._PARALLEL_REDO > fast_check._PARALLEL_TOLERANCE
+    assert batch_check._PARALLEL_REDO > tolerances.PARALLEL_TOLERANCE
     assert TOL == 1e-12
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cdpm_twin.model import fast_check, statics
+from cdpm_twin.model import check_layout, fast_check, statics, tolerances
 from cdpm_twin.model.fast_check import FastChecker
 from cdpm_twin.model.manipulator import (load_manipulator, manipulator_from_dict,
                                          package_share_path, ros_parameters,
@@ -79,14 +79,14 @@ def assert_agrees(manip, thr, poses, figures, external_wrench=None):
 
 
 def test_tolerances_mirror_statics():
-    assert fast_check._ZERO_ROW_TOLERANCE == statics._ZERO_ROW_TOLERANCE
-    assert fast_check._PARALLEL_TOLERANCE == statics._PARALLEL_TOLERANCE
-    assert fast_check._DEGENERATE_AREA_TOLERANCE == statics._DEGENERATE_AREA_TOLERANCE
-    assert fast_check._CONSTRAINT_TOLERANCE == statics._CONSTRAINT_TOLERANCE
-    assert fast_check._MARGIN_NOISE == statics._MARGIN_NOISE
+    assert tolerances.ZERO_ROW_TOLERANCE == statics._ZERO_ROW_TOLERANCE
+    assert tolerances.PARALLEL_TOLERANCE == statics._PARALLEL_TOLERANCE
+    assert tolerances.DEGENERATE_AREA_TOLERANCE == statics._DEGENERATE_AREA_TOLERANCE
+    assert tolerances.CONSTRAINT_TOLERANCE == statics._CONSTRAINT_TOLERANCE
+    assert tolerances.MARGIN_NOISE == statics._MARGIN_NOISE
     a, b, upper_a, upper_b = statics._slab_pairs(8)
-    assert np.array_equal(np.repeat(fast_check._PAIR_A, 4), a)
-    assert np.array_equal(np.repeat(fast_check._PAIR_B, 4), b)
+    assert np.array_equal(np.repeat(check_layout.PAIR_A, 4), a)
+    assert np.array_equal(np.repeat(check_layout.PAIR_B, 4), b)
     assert np.array_equal(np.tile([False, False, True, True], 28), upper_a)
     assert np.array_equal(np.tile([False, True, False, True], 28), upper_b)
 
@@ -237,7 +237,7 @@ def test_jacobi_singular_values_near_singularity():
             sigma = np.geomspace(3.0, 3.0 / cond, 7)
             t = np.linalg.qr(u @ np.diag(sigma) @ v.T)[1]     # upper triangular, like T
             fast_check._load_columns(t, 7, C)
-            fast_check._jacobi(C, 7, fast_check._ORDER_7, d, sv)
+            fast_check._jacobi(C, 7, fast_check.ORDER_7, d, sv)
             exact = np.linalg.svd(t, compute_uv=False)
             assert np.max(np.abs(sv[:7] - exact)) <= 2e-15 * exact[0]
             assert abs(sv[6] - sigma[-1]) <= 4e-15 * sigma[0]

@@ -6,7 +6,7 @@ import numba
 from numba.core import types
 from numba.extending import intrinsic
 
-from .fast_check import _JACOBI_TOLERANCE2
+from .tolerances import JACOBI_TOLERANCE2
 
 LANES = 16
 _JIT = dict(cache=True, fastmath=False, error_model='numpy', boundscheck=False, nogil=True,
@@ -53,7 +53,7 @@ def jacobi_sweep_first(C, live):
         # pair (1, 6)
         g = fma(c1_1, c6_1, c1_0 * c6_0)
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d1 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d1 * d6)) & on
         diff = d6 - d1
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -75,7 +75,7 @@ def jacobi_sweep_first(C, live):
         # pair (2, 5)
         g = fma(c2_2, c5_2, fma(c2_1, c5_1, c2_0 * c5_0))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d2 * d5)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d2 * d5)) & on
         diff = d5 - d2
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -96,7 +96,7 @@ def jacobi_sweep_first(C, live):
         # pair (3, 4)
         g = fma(c3_1, c4_1, c3_0 * c4_0) + fma(c3_3, c4_3, c3_2 * c4_2)
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d3 * d4)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d3 * d4)) & on
         diff = d4 - d3
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -116,7 +116,7 @@ def jacobi_sweep_first(C, live):
         # pair (0, 6)
         g = c0_0 * c6_0
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d6)) & on
         diff = d6 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -138,7 +138,7 @@ def jacobi_sweep_first(C, live):
         # pair (1, 4)
         g = fma(c1_2, c4_2, fma(c1_1, c4_1, c1_0 * c4_0)) + fma(c1_4, c4_4, c1_3 * c4_3)
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d1 * d4)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d1 * d4)) & on
         diff = d4 - d1
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -160,7 +160,7 @@ def jacobi_sweep_first(C, live):
         # pair (2, 3)
         g = fma(c2_2, c3_2, fma(c2_1, c3_1, c2_0 * c3_0)) + fma(c2_4, c3_4, c2_3 * c3_3)
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d2 * d3)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d2 * d3)) & on
         diff = d3 - d2
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -181,7 +181,7 @@ def jacobi_sweep_first(C, live):
         # pair (0, 5)
         g = fma(c0_2, c5_2, fma(c0_1, c5_1, c0_0 * c5_0)) + fma(c0_5, c5_5, fma(c0_4, c5_4, c0_3 * c5_3))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d5)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d5)) & on
         diff = d5 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -203,7 +203,7 @@ def jacobi_sweep_first(C, live):
         # pair (4, 6)
         g = fma(c4_3, c6_3, fma(c4_2, c6_2, fma(c4_1, c6_1, c4_0 * c6_0))) + fma(c4_6, c6_6, fma(c4_5, c6_5, c4_4 * c6_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d4 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d4 * d6)) & on
         diff = d6 - d4
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -225,7 +225,7 @@ def jacobi_sweep_first(C, live):
         # pair (1, 2)
         g = fma(c1_2, c2_2, fma(c1_1, c2_1, c1_0 * c2_0)) + fma(c1_5, c2_5, fma(c1_4, c2_4, c1_3 * c2_3))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d1 * d2)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d1 * d2)) & on
         diff = d2 - d1
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -247,7 +247,7 @@ def jacobi_sweep_first(C, live):
         # pair (0, 4)
         g = fma(c0_3, c4_3, fma(c0_2, c4_2, fma(c0_1, c4_1, c0_0 * c4_0))) + fma(c0_6, c4_6, fma(c0_5, c4_5, c0_4 * c4_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d4)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d4)) & on
         diff = d4 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -269,7 +269,7 @@ def jacobi_sweep_first(C, live):
         # pair (3, 5)
         g = fma(c3_2, c5_2, fma(c3_1, c5_1, c3_0 * c5_0)) + fma(c3_5, c5_5, fma(c3_4, c5_4, c3_3 * c5_3))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d3 * d5)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d3 * d5)) & on
         diff = d5 - d3
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -291,7 +291,7 @@ def jacobi_sweep_first(C, live):
         # pair (2, 6)
         g = fma(c2_3, c6_3, fma(c2_2, c6_2, fma(c2_1, c6_1, c2_0 * c6_0))) + fma(c2_6, c6_6, fma(c2_5, c6_5, c2_4 * c6_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d2 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d2 * d6)) & on
         diff = d6 - d2
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -313,7 +313,7 @@ def jacobi_sweep_first(C, live):
         # pair (0, 3)
         g = fma(c0_3, c3_3, fma(c0_2, c3_2, fma(c0_1, c3_1, c0_0 * c3_0))) + fma(c0_6, c3_6, fma(c0_5, c3_5, c0_4 * c3_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d3)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d3)) & on
         diff = d3 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -335,7 +335,7 @@ def jacobi_sweep_first(C, live):
         # pair (2, 4)
         g = fma(c2_3, c4_3, fma(c2_2, c4_2, fma(c2_1, c4_1, c2_0 * c4_0))) + fma(c2_6, c4_6, fma(c2_5, c4_5, c2_4 * c4_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d2 * d4)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d2 * d4)) & on
         diff = d4 - d2
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -357,7 +357,7 @@ def jacobi_sweep_first(C, live):
         # pair (1, 5)
         g = fma(c1_3, c5_3, fma(c1_2, c5_2, fma(c1_1, c5_1, c1_0 * c5_0))) + fma(c1_6, c5_6, fma(c1_5, c5_5, c1_4 * c5_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d1 * d5)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d1 * d5)) & on
         diff = d5 - d1
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -379,7 +379,7 @@ def jacobi_sweep_first(C, live):
         # pair (0, 2)
         g = fma(c0_3, c2_3, fma(c0_2, c2_2, fma(c0_1, c2_1, c0_0 * c2_0))) + fma(c0_6, c2_6, fma(c0_5, c2_5, c0_4 * c2_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d2)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d2)) & on
         diff = d2 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -401,7 +401,7 @@ def jacobi_sweep_first(C, live):
         # pair (1, 3)
         g = fma(c1_3, c3_3, fma(c1_2, c3_2, fma(c1_1, c3_1, c1_0 * c3_0))) + fma(c1_6, c3_6, fma(c1_5, c3_5, c1_4 * c3_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d1 * d3)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d1 * d3)) & on
         diff = d3 - d1
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -423,7 +423,7 @@ def jacobi_sweep_first(C, live):
         # pair (5, 6)
         g = fma(c5_3, c6_3, fma(c5_2, c6_2, fma(c5_1, c6_1, c5_0 * c6_0))) + fma(c5_6, c6_6, fma(c5_5, c6_5, c5_4 * c6_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d5 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d5 * d6)) & on
         diff = d6 - d5
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -445,7 +445,7 @@ def jacobi_sweep_first(C, live):
         # pair (0, 1)
         g = fma(c0_3, c1_3, fma(c0_2, c1_2, fma(c0_1, c1_1, c0_0 * c1_0))) + fma(c0_6, c1_6, fma(c0_5, c1_5, c0_4 * c1_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d1)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d1)) & on
         diff = d1 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -467,7 +467,7 @@ def jacobi_sweep_first(C, live):
         # pair (3, 6)
         g = fma(c3_3, c6_3, fma(c3_2, c6_2, fma(c3_1, c6_1, c3_0 * c6_0))) + fma(c3_6, c6_6, fma(c3_5, c6_5, c3_4 * c6_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d3 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d3 * d6)) & on
         diff = d6 - d3
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -489,7 +489,7 @@ def jacobi_sweep_first(C, live):
         # pair (4, 5)
         g = fma(c4_3, c5_3, fma(c4_2, c5_2, fma(c4_1, c5_1, c4_0 * c5_0))) + fma(c4_6, c5_6, fma(c4_5, c5_5, c4_4 * c5_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d4 * d5)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d4 * d5)) & on
         diff = d5 - d4
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -539,7 +539,7 @@ def jacobi_sweep(C, live):
         # pair (1, 6)
         g = fma(c1_3, c6_3, fma(c1_2, c6_2, fma(c1_1, c6_1, c1_0 * c6_0))) + fma(c1_6, c6_6, fma(c1_5, c6_5, c1_4 * c6_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d1 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d1 * d6)) & on
         diff = d6 - d1
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -561,7 +561,7 @@ def jacobi_sweep(C, live):
         # pair (2, 5)
         g = fma(c2_3, c5_3, fma(c2_2, c5_2, fma(c2_1, c5_1, c2_0 * c5_0))) + fma(c2_6, c5_6, fma(c2_5, c5_5, c2_4 * c5_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d2 * d5)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d2 * d5)) & on
         diff = d5 - d2
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -583,7 +583,7 @@ def jacobi_sweep(C, live):
         # pair (3, 4)
         g = fma(c3_3, c4_3, fma(c3_2, c4_2, fma(c3_1, c4_1, c3_0 * c4_0))) + fma(c3_6, c4_6, fma(c3_5, c4_5, c3_4 * c4_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d3 * d4)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d3 * d4)) & on
         diff = d4 - d3
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -605,7 +605,7 @@ def jacobi_sweep(C, live):
         # pair (0, 6)
         g = fma(c0_3, c6_3, fma(c0_2, c6_2, fma(c0_1, c6_1, c0_0 * c6_0))) + fma(c0_6, c6_6, fma(c0_5, c6_5, c0_4 * c6_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d6)) & on
         diff = d6 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -627,7 +627,7 @@ def jacobi_sweep(C, live):
         # pair (1, 4)
         g = fma(c1_3, c4_3, fma(c1_2, c4_2, fma(c1_1, c4_1, c1_0 * c4_0))) + fma(c1_6, c4_6, fma(c1_5, c4_5, c1_4 * c4_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d1 * d4)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d1 * d4)) & on
         diff = d4 - d1
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -649,7 +649,7 @@ def jacobi_sweep(C, live):
         # pair (2, 3)
         g = fma(c2_3, c3_3, fma(c2_2, c3_2, fma(c2_1, c3_1, c2_0 * c3_0))) + fma(c2_6, c3_6, fma(c2_5, c3_5, c2_4 * c3_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d2 * d3)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d2 * d3)) & on
         diff = d3 - d2
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -671,7 +671,7 @@ def jacobi_sweep(C, live):
         # pair (0, 5)
         g = fma(c0_3, c5_3, fma(c0_2, c5_2, fma(c0_1, c5_1, c0_0 * c5_0))) + fma(c0_6, c5_6, fma(c0_5, c5_5, c0_4 * c5_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d5)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d5)) & on
         diff = d5 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -693,7 +693,7 @@ def jacobi_sweep(C, live):
         # pair (4, 6)
         g = fma(c4_3, c6_3, fma(c4_2, c6_2, fma(c4_1, c6_1, c4_0 * c6_0))) + fma(c4_6, c6_6, fma(c4_5, c6_5, c4_4 * c6_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d4 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d4 * d6)) & on
         diff = d6 - d4
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -715,7 +715,7 @@ def jacobi_sweep(C, live):
         # pair (1, 2)
         g = fma(c1_3, c2_3, fma(c1_2, c2_2, fma(c1_1, c2_1, c1_0 * c2_0))) + fma(c1_6, c2_6, fma(c1_5, c2_5, c1_4 * c2_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d1 * d2)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d1 * d2)) & on
         diff = d2 - d1
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -737,7 +737,7 @@ def jacobi_sweep(C, live):
         # pair (0, 4)
         g = fma(c0_3, c4_3, fma(c0_2, c4_2, fma(c0_1, c4_1, c0_0 * c4_0))) + fma(c0_6, c4_6, fma(c0_5, c4_5, c0_4 * c4_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d4)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d4)) & on
         diff = d4 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -759,7 +759,7 @@ def jacobi_sweep(C, live):
         # pair (3, 5)
         g = fma(c3_3, c5_3, fma(c3_2, c5_2, fma(c3_1, c5_1, c3_0 * c5_0))) + fma(c3_6, c5_6, fma(c3_5, c5_5, c3_4 * c5_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d3 * d5)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d3 * d5)) & on
         diff = d5 - d3
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -781,7 +781,7 @@ def jacobi_sweep(C, live):
         # pair (2, 6)
         g = fma(c2_3, c6_3, fma(c2_2, c6_2, fma(c2_1, c6_1, c2_0 * c6_0))) + fma(c2_6, c6_6, fma(c2_5, c6_5, c2_4 * c6_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d2 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d2 * d6)) & on
         diff = d6 - d2
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -803,7 +803,7 @@ def jacobi_sweep(C, live):
         # pair (0, 3)
         g = fma(c0_3, c3_3, fma(c0_2, c3_2, fma(c0_1, c3_1, c0_0 * c3_0))) + fma(c0_6, c3_6, fma(c0_5, c3_5, c0_4 * c3_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d3)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d3)) & on
         diff = d3 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -825,7 +825,7 @@ def jacobi_sweep(C, live):
         # pair (2, 4)
         g = fma(c2_3, c4_3, fma(c2_2, c4_2, fma(c2_1, c4_1, c2_0 * c4_0))) + fma(c2_6, c4_6, fma(c2_5, c4_5, c2_4 * c4_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d2 * d4)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d2 * d4)) & on
         diff = d4 - d2
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -847,7 +847,7 @@ def jacobi_sweep(C, live):
         # pair (1, 5)
         g = fma(c1_3, c5_3, fma(c1_2, c5_2, fma(c1_1, c5_1, c1_0 * c5_0))) + fma(c1_6, c5_6, fma(c1_5, c5_5, c1_4 * c5_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d1 * d5)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d1 * d5)) & on
         diff = d5 - d1
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -869,7 +869,7 @@ def jacobi_sweep(C, live):
         # pair (0, 2)
         g = fma(c0_3, c2_3, fma(c0_2, c2_2, fma(c0_1, c2_1, c0_0 * c2_0))) + fma(c0_6, c2_6, fma(c0_5, c2_5, c0_4 * c2_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d2)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d2)) & on
         diff = d2 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -891,7 +891,7 @@ def jacobi_sweep(C, live):
         # pair (1, 3)
         g = fma(c1_3, c3_3, fma(c1_2, c3_2, fma(c1_1, c3_1, c1_0 * c3_0))) + fma(c1_6, c3_6, fma(c1_5, c3_5, c1_4 * c3_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d1 * d3)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d1 * d3)) & on
         diff = d3 - d1
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -913,7 +913,7 @@ def jacobi_sweep(C, live):
         # pair (5, 6)
         g = fma(c5_3, c6_3, fma(c5_2, c6_2, fma(c5_1, c6_1, c5_0 * c6_0))) + fma(c5_6, c6_6, fma(c5_5, c6_5, c5_4 * c6_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d5 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d5 * d6)) & on
         diff = d6 - d5
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -935,7 +935,7 @@ def jacobi_sweep(C, live):
         # pair (0, 1)
         g = fma(c0_3, c1_3, fma(c0_2, c1_2, fma(c0_1, c1_1, c0_0 * c1_0))) + fma(c0_6, c1_6, fma(c0_5, c1_5, c0_4 * c1_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d0 * d1)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d0 * d1)) & on
         diff = d1 - d0
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -957,7 +957,7 @@ def jacobi_sweep(C, live):
         # pair (3, 6)
         g = fma(c3_3, c6_3, fma(c3_2, c6_2, fma(c3_1, c6_1, c3_0 * c6_0))) + fma(c3_6, c6_6, fma(c3_5, c6_5, c3_4 * c6_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d3 * d6)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d3 * d6)) & on
         diff = d6 - d3
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -979,7 +979,7 @@ def jacobi_sweep(C, live):
         # pair (4, 5)
         g = fma(c4_3, c5_3, fma(c4_2, c5_2, fma(c4_1, c5_1, c4_0 * c5_0))) + fma(c4_6, c5_6, fma(c4_5, c5_5, c4_4 * c5_4))
         gg = g * g
-        rot = (gg > _JACOBI_TOLERANCE2 * (d4 * d5)) & on
+        rot = (gg > JACOBI_TOLERANCE2 * (d4 * d5)) & on
         diff = d5 - d4
         h = math.sqrt(fma(diff, diff, 4.0 * gg))
         k = abs(diff) + h
@@ -1030,47 +1030,47 @@ def jacobi_unconverged(C, flags):
         d6 = fma(c6_3, c6_3, fma(c6_2, c6_2, fma(c6_1, c6_1, c6_0 * c6_0))) + fma(c6_6, c6_6, fma(c6_5, c6_5, c6_4 * c6_4))
         bad = False
         g16 = fma(c1_3, c6_3, fma(c1_2, c6_2, fma(c1_1, c6_1, c1_0 * c6_0))) + fma(c1_6, c6_6, fma(c1_5, c6_5, c1_4 * c6_4))
-        bad = bad | (g16 * g16 > _JACOBI_TOLERANCE2 * (d1 * d6))
+        bad = bad | (g16 * g16 > JACOBI_TOLERANCE2 * (d1 * d6))
         g25 = fma(c2_3, c5_3, fma(c2_2, c5_2, fma(c2_1, c5_1, c2_0 * c5_0))) + fma(c2_6, c5_6, fma(c2_5, c5_5, c2_4 * c5_4))
-        bad = bad | (g25 * g25 > _JACOBI_TOLERANCE2 * (d2 * d5))
+        bad = bad | (g25 * g25 > JACOBI_TOLERANCE2 * (d2 * d5))
         g34 = fma(c3_3, c4_3, fma(c3_2, c4_2, fma(c3_1, c4_1, c3_0 * c4_0))) + fma(c3_6, c4_6, fma(c3_5, c4_5, c3_4 * c4_4))
-        bad = bad | (g34 * g34 > _JACOBI_TOLERANCE2 * (d3 * d4))
+        bad = bad | (g34 * g34 > JACOBI_TOLERANCE2 * (d3 * d4))
         g06 = fma(c0_3, c6_3, fma(c0_2, c6_2, fma(c0_1, c6_1, c0_0 * c6_0))) + fma(c0_6, c6_6, fma(c0_5, c6_5, c0_4 * c6_4))
-        bad = bad | (g06 * g06 > _JACOBI_TOLERANCE2 * (d0 * d6))
+        bad = bad | (g06 * g06 > JACOBI_TOLERANCE2 * (d0 * d6))
         g14 = fma(c1_3, c4_3, fma(c1_2, c4_2, fma(c1_1, c4_1, c1_0 * c4_0))) + fma(c1_6, c4_6, fma(c1_5, c4_5, c1_4 * c4_4))
-        bad = bad | (g14 * g14 > _JACOBI_TOLERANCE2 * (d1 * d4))
+        bad = bad | (g14 * g14 > JACOBI_TOLERANCE2 * (d1 * d4))
         g23 = fma(c2_3, c3_3, fma(c2_2, c3_2, fma(c2_1, c3_1, c2_0 * c3_0))) + fma(c2_6, c3_6, fma(c2_5, c3_5, c2_4 * c3_4))
-        bad = bad | (g23 * g23 > _JACOBI_TOLERANCE2 * (d2 * d3))
+        bad = bad | (g23 * g23 > JACOBI_TOLERANCE2 * (d2 * d3))
         g05 = fma(c0_3, c5_3, fma(c0_2, c5_2, fma(c0_1, c5_1, c0_0 * c5_0))) + fma(c0_6, c5_6, fma(c0_5, c5_5, c0_4 * c5_4))
-        bad = bad | (g05 * g05 > _JACOBI_TOLERANCE2 * (d0 * d5))
+        bad = bad | (g05 * g05 > JACOBI_TOLERANCE2 * (d0 * d5))
         g46 = fma(c4_3, c6_3, fma(c4_2, c6_2, fma(c4_1, c6_1, c4_0 * c6_0))) + fma(c4_6, c6_6, fma(c4_5, c6_5, c4_4 * c6_4))
-        bad = bad | (g46 * g46 > _JACOBI_TOLERANCE2 * (d4 * d6))
+        bad = bad | (g46 * g46 > JACOBI_TOLERANCE2 * (d4 * d6))
         g12 = fma(c1_3, c2_3, fma(c1_2, c2_2, fma(c1_1, c2_1, c1_0 * c2_0))) + fma(c1_6, c2_6, fma(c1_5, c2_5, c1_4 * c2_4))
-        bad = bad | (g12 * g12 > _JACOBI_TOLERANCE2 * (d1 * d2))
+        bad = bad | (g12 * g12 > JACOBI_TOLERANCE2 * (d1 * d2))
         g04 = fma(c0_3, c4_3, fma(c0_2, c4_2, fma(c0_1, c4_1, c0_0 * c4_0))) + fma(c0_6, c4_6, fma(c0_5, c4_5, c0_4 * c4_4))
-        bad = bad | (g04 * g04 > _JACOBI_TOLERANCE2 * (d0 * d4))
+        bad = bad | (g04 * g04 > JACOBI_TOLERANCE2 * (d0 * d4))
         g35 = fma(c3_3, c5_3, fma(c3_2, c5_2, fma(c3_1, c5_1, c3_0 * c5_0))) + fma(c3_6, c5_6, fma(c3_5, c5_5, c3_4 * c5_4))
-        bad = bad | (g35 * g35 > _JACOBI_TOLERANCE2 * (d3 * d5))
+        bad = bad | (g35 * g35 > JACOBI_TOLERANCE2 * (d3 * d5))
         g26 = fma(c2_3, c6_3, fma(c2_2, c6_2, fma(c2_1, c6_1, c2_0 * c6_0))) + fma(c2_6, c6_6, fma(c2_5, c6_5, c2_4 * c6_4))
-        bad = bad | (g26 * g26 > _JACOBI_TOLERANCE2 * (d2 * d6))
+        bad = bad | (g26 * g26 > JACOBI_TOLERANCE2 * (d2 * d6))
         g03 = fma(c0_3, c3_3, fma(c0_2, c3_2, fma(c0_1, c3_1, c0_0 * c3_0))) + fma(c0_6, c3_6, fma(c0_5, c3_5, c0_4 * c3_4))
-        bad = bad | (g03 * g03 > _JACOBI_TOLERANCE2 * (d0 * d3))
+        bad = bad | (g03 * g03 > JACOBI_TOLERANCE2 * (d0 * d3))
         g24 = fma(c2_3, c4_3, fma(c2_2, c4_2, fma(c2_1, c4_1, c2_0 * c4_0))) + fma(c2_6, c4_6, fma(c2_5, c4_5, c2_4 * c4_4))
-        bad = bad | (g24 * g24 > _JACOBI_TOLERANCE2 * (d2 * d4))
+        bad = bad | (g24 * g24 > JACOBI_TOLERANCE2 * (d2 * d4))
         g15 = fma(c1_3, c5_3, fma(c1_2, c5_2, fma(c1_1, c5_1, c1_0 * c5_0))) + fma(c1_6, c5_6, fma(c1_5, c5_5, c1_4 * c5_4))
-        bad = bad | (g15 * g15 > _JACOBI_TOLERANCE2 * (d1 * d5))
+        bad = bad | (g15 * g15 > JACOBI_TOLERANCE2 * (d1 * d5))
         g02 = fma(c0_3, c2_3, fma(c0_2, c2_2, fma(c0_1, c2_1, c0_0 * c2_0))) + fma(c0_6, c2_6, fma(c0_5, c2_5, c0_4 * c2_4))
-        bad = bad | (g02 * g02 > _JACOBI_TOLERANCE2 * (d0 * d2))
+        bad = bad | (g02 * g02 > JACOBI_TOLERANCE2 * (d0 * d2))
         g13 = fma(c1_3, c3_3, fma(c1_2, c3_2, fma(c1_1, c3_1, c1_0 * c3_0))) + fma(c1_6, c3_6, fma(c1_5, c3_5, c1_4 * c3_4))
-        bad = bad | (g13 * g13 > _JACOBI_TOLERANCE2 * (d1 * d3))
+        bad = bad | (g13 * g13 > JACOBI_TOLERANCE2 * (d1 * d3))
         g56 = fma(c5_3, c6_3, fma(c5_2, c6_2, fma(c5_1, c6_1, c5_0 * c6_0))) + fma(c5_6, c6_6, fma(c5_5, c6_5, c5_4 * c6_4))
-        bad = bad | (g56 * g56 > _JACOBI_TOLERANCE2 * (d5 * d6))
+        bad = bad | (g56 * g56 > JACOBI_TOLERANCE2 * (d5 * d6))
         g01 = fma(c0_3, c1_3, fma(c0_2, c1_2, fma(c0_1, c1_1, c0_0 * c1_0))) + fma(c0_6, c1_6, fma(c0_5, c1_5, c0_4 * c1_4))
-        bad = bad | (g01 * g01 > _JACOBI_TOLERANCE2 * (d0 * d1))
+        bad = bad | (g01 * g01 > JACOBI_TOLERANCE2 * (d0 * d1))
         g36 = fma(c3_3, c6_3, fma(c3_2, c6_2, fma(c3_1, c6_1, c3_0 * c6_0))) + fma(c3_6, c6_6, fma(c3_5, c6_5, c3_4 * c6_4))
-        bad = bad | (g36 * g36 > _JACOBI_TOLERANCE2 * (d3 * d6))
+        bad = bad | (g36 * g36 > JACOBI_TOLERANCE2 * (d3 * d6))
         g45 = fma(c4_3, c5_3, fma(c4_2, c5_2, fma(c4_1, c5_1, c4_0 * c5_0))) + fma(c4_6, c5_6, fma(c4_5, c5_5, c4_4 * c5_4))
-        bad = bad | (g45 * g45 > _JACOBI_TOLERANCE2 * (d4 * d5))
+        bad = bad | (g45 * g45 > JACOBI_TOLERANCE2 * (d4 * d5))
         r0 = g01 * g01 + g02 * g02 + g03 * g03 + g04 * g04 + g05 * g05 + g06 * g06
         a0 = abs(g01) + abs(g02) + abs(g03) + abs(g04) + abs(g05) + abs(g06)
         r1 = g01 * g01 + g12 * g12 + g13 * g13 + g14 * g14 + g15 * g15 + g16 * g16

@@ -61,18 +61,18 @@ import math
 import numba
 import numpy as np
 
-from .fast_check import (_BOUND_SLACK, _CONSTRAINT_TOLERANCE, _JACOBI_TOLERANCE2,
-                         _MARGIN_NOISE, _ORDER_7, _RANK_TOLERANCE, _ZERO_ROW_TOLERANCE,
-                         BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_LIMIT, BIT_WRENCH,
-                         G_AXIS, G_COLUMN, G_COM2, G_COM3, G_EXT, G_FRAME, G_GRAV, G_LMAX,
-                         G_LMIN, G_LOCAL, G_MASS2, G_MASS3, G_SMAX, G_SMIN, G_THR_CLEAR,
-                         G_THR_FC, G_THR_SIGMA, G_TMAX, G_TMIN, G_UPPER, O_BITS, O_CLEAR,
-                         O_COND, O_FALLBACK, O_FEASIBLE, O_LENGTH_OK, O_MARGIN, O_MIN_CLEAR,
-                         O_Q, O_RANK, O_SIGMA, O_STROKE_OK, O_TAU, O_ZETA)
-
 from ._batch_generated import LANES as _GENERATED_LANES
 from ._batch_generated import (apply_q1, fma, jacobi_sweep, jacobi_sweep_first,
                                jacobi_unconverged, qr_triangle)
+from .check_layout import (BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_LIMIT,
+                           BIT_WRENCH, G_AXIS, G_COLUMN, G_COM2, G_COM3, G_EXT, G_FRAME,
+                           G_GRAV, G_LMAX, G_LMIN, G_LOCAL, G_MASS2, G_MASS3, G_SMAX, G_SMIN,
+                           G_THR_CLEAR, G_THR_FC, G_THR_SIGMA, G_TMAX, G_TMIN, G_UPPER, O_BITS,
+                           O_CLEAR, O_COND, O_FALLBACK, O_FEASIBLE, O_LENGTH_OK, O_MARGIN,
+                           O_MIN_CLEAR, O_Q, O_RANK, O_SIGMA, O_STROKE_OK, O_TAU, O_ZETA,
+                           ORDER_7)
+from .tolerances import (BOUND_SLACK, CONSTRAINT_TOLERANCE, JACOBI_TOLERANCE2, MARGIN_NOISE,
+                         RANK_TOLERANCE, ZERO_ROW_TOLERANCE)
 
 __all__ = ['LANES', 'DEFAULT_SWEEPS', 'EXPECTED_COMPILE', 'check_rows_simd']
 
@@ -415,7 +415,7 @@ def _margin(Q, U, nrm, S, redo, RT):
     for k in range(8):
         for l in range(_L):
             n2 = nrm[k, l]
-            zero = n2 <= _ZERO_ROW_TOLERANCE ** 2 * S[5, l]
+            zero = n2 <= ZERO_ROW_TOLERANCE ** 2 * S[5, l]
             redo[l] = 1.0 if zero else redo[l]
             n = math.sqrt(n2)
             nrm[k, l] = n
@@ -461,9 +461,9 @@ def _margin(Q, U, nrm, S, redo, RT):
         half = 0.5 * math.sqrt(S[7, l] * S[7, l] + S[8, l] * S[8, l])     # |cos(G / 2)|
         margin = half if S[6, l] > 2.0 else -half
         lower7, upper1 = S[3, l], S[4, l]
-        rank6 = lower7 > _RANK_TOLERANCE * upper1 * (1.0 + _BOUND_SLACK)
-        noise = abs(margin) <= _MARGIN_NOISE * (upper1 / (lower7 if rank6 else 1.0)) * \
-            (1.0 + _BOUND_SLACK)
+        rank6 = lower7 > RANK_TOLERANCE * upper1 * (1.0 + BOUND_SLACK)
+        noise = abs(margin) <= MARGIN_NOISE * (upper1 / (lower7 if rank6 else 1.0)) * \
+            (1.0 + BOUND_SLACK)
         redo[l] = redo[l] if (rank6 and not noise) else 1.0
         RT[O_MARGIN, l] = margin
         RT[O_RANK, l] = 6.0
@@ -534,7 +534,7 @@ def _tension(P, geo, rot, M, Q, V, offs, units, w, tau, lo, hi, invd, E, nrm, S,
             hi[k, l] = tmax - tau[k, l]
             S[3, l] = max(S[3, l], max(abs(lo[k, l]), abs(hi[k, l])))
     for l in range(_L):
-        S[3, l] = 2.0 * (_CONSTRAINT_TOLERANCE * S[3, l])      # 2 tol: the redo band
+        S[3, l] = 2.0 * (CONSTRAINT_TOLERANCE * S[3, l])      # 2 tol: the redo band
     for k in range(8):
         for j in range(k + 1, 8):
             for l in range(_L):
@@ -719,7 +719,7 @@ def _simd_range(poses, geo, segs, pairs, rsum, rows, redo_out, sweeps, upto, fir
         if upto >= STAGE_QR:
             qr_triangle(M, Q, V, col6, C, redo)
         if upto >= STAGE_JACOBI:
-            _jacobi(C, d, S, _ORDER_7, sweeps, redo, RT)
+            _jacobi(C, d, S, ORDER_7, sweeps, redo, RT)
         if upto >= STAGE_MARGIN:
             _margin(Q, U, d, S, redo, RT)
         if upto >= STAGE_TENSION:

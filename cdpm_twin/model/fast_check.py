@@ -63,107 +63,29 @@ import math
 import numba
 import numpy as np
 
+from .check_layout import (BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_LIMIT, BIT_WRENCH,
+                           G_AXIS, G_COLUMN, G_COM2, G_COM3, G_EXT, G_FRAME, G_GRAV, G_LMAX,
+                           G_LMIN, G_LOCAL, G_MASS2, G_MASS3, G_SIZE, G_SMAX, G_SMIN, G_THR_CLEAR,
+                           G_THR_FC, G_THR_SIGMA, G_TMAX, G_TMIN, G_UPPER, M_CABLES, N_VERTICES,
+                           ORDER_6, ORDER_7, O_BITS, O_CLEAR, O_COND, O_FALLBACK, O_FEASIBLE,
+                           O_LENGTH_OK, O_MARGIN, O_MIN_CLEAR, O_Q, O_RANK, O_SIGMA, O_STROKE_OK,
+                           O_TAU, O_ZETA, PAIR_A, PAIR_B, ROW_FIELDS)
 from .collision import collision_model
 from .manipulator import Manipulator
 from .numba_cache import compile_notice
 from .pose import as_pose_batch
 from .safety import CRITERIA, SafetyThresholds
+from .tolerances import (BOUND_SLACK, CONSTRAINT_TOLERANCE, DEGENERATE_AREA_TOLERANCE,
+                         JACOBI_MAX_SWEEPS, JACOBI_TOLERANCE2, MARGIN_NOISE, PARALLEL_TOLERANCE,
+                         RANK_TOLERANCE, ZERO_ROW_TOLERANCE)
 
 __all__ = ['FastChecker', 'FastResult', 'ROW_FIELDS', 'rates_one', 'warm_up']
 
 _JIT = dict(cache=True, fastmath=False, error_model='numpy', nogil=True)
 _INLINE = dict(_JIT, inline='always')
 
-# Tolerances of statics.py (mirrored; test_fast_check.py asserts that they still match).
-_ZERO_ROW_TOLERANCE = 1e-10
-_PARALLEL_TOLERANCE = 1e-12
-_DEGENERATE_AREA_TOLERANCE = 1e-12
-_CONSTRAINT_TOLERANCE = 1e-9
-_MARGIN_NOISE = 1e-12
-_RANK_TOLERANCE = 1e-9
-# One-sided Jacobi: rotate while (x_p . x_q)^2 > this * |x_p|^2 |x_q|^2 (i.e. |cos| > 1e-15).
-_JACOBI_TOLERANCE2 = 1e-30
-_JACOBI_MAX_SWEEPS = 40
-# Decisions taken from bounds carry this relative slack; inside it the exact path decides.
-_BOUND_SLACK = 1e-6
 # what a cold compile of a threaded batch variant takes (quoted on stderr at its first use)
 EXPECTED_THREADED_COMPILE = 'about 1 min'
-
-# ---------------------------------------------------------------------------------------------
-# Layout of one result row (float64). Flags are 0.0 / 1.0.
-M_CABLES = 8
-O_Q = 0                      # q (9)
-O_SIGMA = 9
-O_COND = 10
-O_MARGIN = 11
-O_RANK = 12
-O_TAU = 13                   # tensions (8)
-O_ZETA = 21
-O_FEASIBLE = 22
-O_STROKE_OK = 23
-O_LENGTH_OK = 24             # (8)
-O_FALLBACK = 32              # rank(A) < 6: tensions need the numpy reference
-O_BITS = 33                  # verdict bits (CRITERIA order)
-O_MIN_CLEAR = 34
-O_CLEAR = 35                 # clearances (n_pairs)
-ROW_FIELDS = {'q': (O_Q, 9), 'sigma_min': (O_SIGMA, 1), 'condition_number': (O_COND, 1),
-              'force_closure_margin': (O_MARGIN, 1), 'force_closure_rank': (O_RANK, 1),
-              'tensions_n': (O_TAU, 8), 'prismatic_force_n': (O_ZETA, 1),
-              'wrench_feasible': (O_FEASIBLE, 1), 'stroke_within': (O_STROKE_OK, 1),
-              'cable_length_within': (O_LENGTH_OK, 8), 'reference_fallback': (O_FALLBACK, 1),
-              'verdict_bits': (O_BITS, 1), 'min_clearance_m': (O_MIN_CLEAR, 1)}
-
-# Layout of the geometry vector `geo`.
-G_FRAME = 0          # A_i (8, 3), CS1
-G_LOCAL = 24         # r_i in the own body's frame (8, 3)
-G_UPPER = 48         # 1.0 if cable i ends on body 3 (8)
-G_AXIS = 56          # u23 in CS2 (3)
-G_COM2 = 59
-G_COM3 = 62
-G_MASS2 = 65
-G_MASS3 = 66
-G_GRAV = 67          # (3)
-G_COLUMN = 70
-G_SMIN = 71
-G_SMAX = 72
-G_LMIN = 73
-G_LMAX = 74
-G_TMIN = 75
-G_TMAX = 76
-G_THR_CLEAR = 77
-G_THR_SIGMA = 78
-G_THR_FC = 79
-G_EXT = 80           # constant external wrench (6)
-G_SIZE = 86
-
-BIT_LIMIT, BIT_COLLISION, BIT_JACOBIAN, BIT_FORCE_CLOSURE, BIT_WRENCH = 1, 2, 4, 8, 16
-assert CRITERIA == ('limit', 'collision', 'jacobian_singular', 'force_closure_singular',
-                    'wrench_infeasible')
-
-# The 28 row pairs (a < b) of the tension polygon, in the order of statics._slab_pairs(8);
-# each gives 4 candidate vertices (bounds lo/lo, lo/hi, hi/lo, hi/hi): 112.
-_PAIR_A, _PAIR_B = (np.ascontiguousarray(v, dtype=np.int64) for v in np.triu_indices(8, k=1))
-N_VERTICES = 4 * _PAIR_A.size
-
-
-def _round_robin(n: int) -> np.ndarray:
-    """All pairs (p < q) of n columns (n = 6 or 7) in rounds of 3 disjoint pairs (circle
-    method): the rotations of a round are independent, so the CPU overlaps them."""
-    size = n + n % 2
-    players = list(range(size))
-    order = []
-    for _ in range(size - 1):
-        for i in range(size // 2):
-            a, b = players[i], players[size - 1 - i]
-            if a < n and b < n:
-                order.append((min(a, b), max(a, b)))
-        players = [players[0], players[-1]] + players[1:-1]
-    return np.array(order, dtype=np.int64)
-
-
-_ORDER_7 = _round_robin(7)      # 7 rounds of 3
-_ORDER_6 = _round_robin(6)      # 5 rounds of 3
-assert _ORDER_7.shape == (21, 2) and _ORDER_6.shape == (15, 2)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -283,7 +205,7 @@ def _rotation(alpha, beta, gamma):
     """(c, s, t) of the Jacobi rotation that orthogonalises two columns with squared norms
     alpha, beta and inner product gamma; the identity (1, 0, 0) when they are orthogonal to
     |cos| <= 1e-15. Branch-free, so that the three rotations of a round overlap."""
-    rotate = gamma * gamma > _JACOBI_TOLERANCE2 * (alpha * beta)
+    rotate = gamma * gamma > JACOBI_TOLERANCE2 * (alpha * beta)
     g = gamma if rotate else 1.0
     zeta = (beta - alpha) / (2.0 * g)
     t = 1.0 / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
@@ -315,7 +237,7 @@ def _jacobi(C, ncols, order, d, sv):
     padded) until every pair has |cos| <= 1e-15; singular values (the final column norms)
     into sv[:ncols], descending; d (8,) scratch. `order` lists the pairs in rounds of three
     disjoint pairs (round robin), processed together: their rotations are independent."""
-    for sweep in range(_JACOBI_MAX_SWEEPS):
+    for sweep in range(JACOBI_MAX_SWEEPS):
         for j in range(ncols):
             d[j] = _dot8(C, j, j)
         rotated = False
@@ -548,7 +470,7 @@ def _sigma_r(work):
     """sigma(R) = sigma(A) into work[W_SVR] (exact path)."""
     C = work[W_C]
     _load_columns(work[W_M], 6, C)
-    _jacobi(C, 6, _ORDER_6, work[W_D], work[W_SVR])
+    _jacobi(C, 6, ORDER_6, work[W_D], work[W_SVR])
 
 
 @numba.njit(**_JIT)
@@ -559,7 +481,7 @@ def _rank_and_margin(work, lower7, upper1):
     the rank or the noise band undecided."""
     svr = work[W_SVR]
     exact = False
-    if lower7 > _RANK_TOLERANCE * upper1 * (1.0 + _BOUND_SLACK):
+    if lower7 > RANK_TOLERANCE * upper1 * (1.0 + BOUND_SLACK):
         rank = 6
     else:
         _sigma_r(work)
@@ -567,15 +489,15 @@ def _rank_and_margin(work, lower7, upper1):
         rank = 0
         if svr[0] > 0.0:
             for i in range(6):
-                if svr[i] > _RANK_TOLERANCE * svr[0]:
+                if svr[i] > RANK_TOLERANCE * svr[0]:
                     rank += 1
     if rank != 6:
         return rank, -1.0
     margin = _sector_margin(work[W_Q], work[W_THETA])
-    if not exact and abs(margin) <= _MARGIN_NOISE * (upper1 / lower7) * (1.0 + _BOUND_SLACK):
+    if not exact and abs(margin) <= MARGIN_NOISE * (upper1 / lower7) * (1.0 + BOUND_SLACK):
         _sigma_r(work)
         exact = True
-    if exact and abs(margin) <= _MARGIN_NOISE * (svr[0] / svr[5]):
+    if exact and abs(margin) <= MARGIN_NOISE * (svr[0] / svr[5]):
         margin = 0.0
     return rank, margin
 
@@ -594,7 +516,7 @@ def _sector_margin(Q, theta):
     reference = math.atan2(Q[k_max, 7], Q[k_max, 6])
     any_zero = False
     for k in range(8):
-        if Q[k, 6] * Q[k, 6] + Q[k, 7] * Q[k, 7] <= _ZERO_ROW_TOLERANCE ** 2 * norm2_max:
+        if Q[k, 6] * Q[k, 6] + Q[k, 7] * Q[k, 7] <= ZERO_ROW_TOLERANCE ** 2 * norm2_max:
             any_zero = True
             theta[k] = reference
         else:
@@ -672,16 +594,16 @@ def _polygon(work, geo, centroid):
         lo[k] = tmin - tau[k]
         hi[k] = tmax - tau[k]
         big = max(big, max(abs(lo[k]), abs(hi[k])))
-    tol = _CONSTRAINT_TOLERANCE * big
+    tol = CONSTRAINT_TOLERANCE * big
     norms = work[W_THETA]
     for k in range(8):
         norms[k] = math.sqrt(Q[k, 6] * Q[k, 6] + Q[k, 7] * Q[k, 7])
-    for q in range(_PAIR_A.shape[0]):
-        a = _PAIR_A[q]
-        b = _PAIR_B[q]
+    for q in range(PAIR_A.shape[0]):
+        a = PAIR_A[q]
+        b = PAIR_B[q]
         na0, na1, nb0, nb1 = Q[a, 6], Q[a, 7], Q[b, 6], Q[b, 7]
         det = na0 * nb1 - na1 * nb0
-        parallel = not abs(det) > _PARALLEL_TOLERANCE * (norms[a] * norms[b])
+        parallel = not abs(det) > PARALLEL_TOLERANCE * (norms[a] * norms[b])
         # one division per pair (numpy divides each vertex: results differ in the last bit)
         inv = 0.0 if parallel else 1.0 / det
         okv = 0.0 if parallel else 1.0
@@ -742,7 +664,7 @@ def _polygon(work, geo, centroid):
         sy += (vy_[p] + vy_[q]) * cross
         extent2 = max(extent2, vx_[p] * vx_[p] + vy_[p] * vy_[p])
     lx, ly = mx, my
-    if not abs(area2) <= _DEGENERATE_AREA_TOLERANCE * extent2:
+    if not abs(area2) <= DEGENERATE_AREA_TOLERANCE * extent2:
         lx = mx + sx / (3.0 * area2)
         ly = my + sy / (3.0 * area2)
     for k in range(8):
@@ -781,7 +703,7 @@ def _check_into(pose, geo, segs, pairs, rsum, row, work):
     _factorise(work)
     svt = work[W_SVT]
     _load_columns(work[W_T], 7, work[W_C])
-    _jacobi(work[W_C], 7, _ORDER_7, work[W_D], svt)
+    _jacobi(work[W_C], 7, ORDER_7, work[W_D], svt)
     row[O_SIGMA] = svt[6]
     row[O_COND] = svt[0] / svt[6] if svt[6] > 0.0 else np.inf
     rank, margin = _rank_and_margin(work, svt[6], svt[0])
@@ -854,14 +776,14 @@ def _safe_into(pose, geo, segs, pairs, rsum, row, work):
     for i in range(7):
         for j in range(i, 7):
             frob2 += T[i, j] * T[i, j]
-    upper1 = math.sqrt(frob2) * (1.0 + _BOUND_SLACK)      # >= sigma_1(T)
-    shift2 = (thr * (1.0 + _BOUND_SLACK)) ** 2 + 1e-14 * frob2
+    upper1 = math.sqrt(frob2) * (1.0 + BOUND_SLACK)      # >= sigma_1(T)
+    shift2 = (thr * (1.0 + BOUND_SLACK)) ** 2 + 1e-14 * frob2
     if thr > 0.0 and _gram_minus_shift_is_pd(T, shift2, work[W_C]):
         lower7 = thr
     else:
         svt = work[W_SVT]
         _load_columns(T, 7, work[W_C])
-        _jacobi(work[W_C], 7, _ORDER_7, work[W_D], svt)
+        _jacobi(work[W_C], 7, ORDER_7, work[W_D], svt)
         if not svt[6] > thr:
             return 0
         lower7 = svt[6]

@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 import sys
 
-from ..model.fast_check import _ORDER_7
+from ..model.check_layout import ORDER_7
 
 N = 7
 TARGET = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'model',
@@ -31,7 +31,7 @@ import numba
 from numba.core import types
 from numba.extending import intrinsic
 
-from .fast_check import _JACOBI_TOLERANCE2
+from .tolerances import JACOBI_TOLERANCE2
 
 LANES = 16
 _JIT = dict(cache=True, fastmath=False, error_model='numpy', boundscheck=False, nogil=True,
@@ -114,12 +114,12 @@ def _sweep(name, doc, zero):
     _load(out, ind, zero)
     _norms(out, ind, zero)
     out.append(ind + 'on = live[l] != 0.0')
-    for p, q in _ORDER_7:
+    for p, q in ORDER_7:
         cp, cq = _sym(p, zero), _sym(q, zero)
         out += [ind + f'# pair ({p}, {q})',
                 ind + f'g = {fdot(list(zip(cp, cq)))}',
                 ind + 'gg = g * g',
-                ind + f'rot = (gg > _JACOBI_TOLERANCE2 * (d{p} * d{q})) & on',
+                ind + f'rot = (gg > JACOBI_TOLERANCE2 * (d{p} * d{q})) & on',
                 ind + f'diff = d{q} - d{p}',
                 ind + 'h = math.sqrt(fma(diff, diff, 4.0 * gg))',
                 ind + 'k = abs(diff) + h',
@@ -164,9 +164,9 @@ def _unconverged():
     _load(out, ind)
     _norms(out, ind)
     out.append(ind + 'bad = False')
-    for p, q in _ORDER_7:
+    for p, q in ORDER_7:
         out.append(ind + f'g{p}{q} = {fdot(list(zip(_names(p), _names(q))))}')
-        out.append(ind + f'bad = bad | (g{p}{q} * g{p}{q} > _JACOBI_TOLERANCE2 * '
+        out.append(ind + f'bad = bad | (g{p}{q} * g{p}{q} > JACOBI_TOLERANCE2 * '
                    f'(d{p} * d{q}))')
 
     def g(a, b):
