@@ -150,7 +150,7 @@ def test_unknown_kernel_is_refused(manipulator, poses):
 
 
 def test_tolerance_sanity():
-    assert batch_check._PARALLEL_REDO > tolerances.PARALLEL_TOLERANCE
+    assert tolerances.PARALLEL_REDO > tolerances.PARALLEL_TOLERANCE
     assert TOL == 1e-12
 
 

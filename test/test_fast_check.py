@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cdpm_twin.model import check_layout, fast_check, statics, tolerances
+from cdpm_twin.model import check_layout, fast_check, statics
 from cdpm_twin.model.fast_check import FastChecker
 from cdpm_twin.model.manipulator import (load_manipulator, manipulator_from_dict,
                                          package_share_path, ros_parameters,
@@ -78,12 +78,9 @@ def assert_agrees(manip, thr, poses, figures, external_wrench=None):
     return ref
 
 
-def test_tolerances_mirror_statics():
-    assert tolerances.ZERO_ROW_TOLERANCE == statics._ZERO_ROW_TOLERANCE
-    assert tolerances.PARALLEL_TOLERANCE == statics._PARALLEL_TOLERANCE
-    assert tolerances.DEGENERATE_AREA_TOLERANCE == statics._DEGENERATE_AREA_TOLERANCE
-    assert tolerances.CONSTRAINT_TOLERANCE == statics._CONSTRAINT_TOLERANCE
-    assert tolerances.MARGIN_NOISE == statics._MARGIN_NOISE
+def test_pair_tables_mirror_statics():
+    """The kernels' tension-polygon pairs are statics' (their tolerances: test_tolerances.py,
+    which checks that fast_check's and statics' are both tolerances.py's own objects)."""
     a, b, upper_a, upper_b = statics._slab_pairs(8)
     assert np.array_equal(np.repeat(check_layout.PAIR_A, 4), a)
     assert np.array_equal(np.repeat(check_layout.PAIR_B, 4), b)

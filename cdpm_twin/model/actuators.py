@@ -41,16 +41,7 @@ import math
 import numpy as np
 
 from .manipulator import Manipulator
-
-# A step that ends this close to its target (m, short of it or past it) ends on it: 1 nm,
-# far below any encoder's resolution and far above the rounding of the arithmetic.
-SNAP_M = 1e-9
-# On the braking curve the wanted velocity is exactly v - a_max dt in exact arithmetic, and
-# within ~1e-15 m/s of it in floating point. A wanted velocity that far outside
-# v +- a_max dt (relative to a_max dt) is taken as it is: clipping it would leave the
-# velocity above the braking curve, from where a_max can no longer stop on the target.
-# So the acceleration limit holds to this relative rounding tolerance.
-ACCEL_ROUNDING = 1e-9
+from .tolerances import ACCEL_ROUNDING, SNAP_M
 
 
 def rest_to_rest_time(distance_m, speed_limit_mps, accel_limit_mps2) -> np.ndarray:

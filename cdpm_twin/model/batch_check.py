@@ -71,8 +71,8 @@ from .check_layout import (BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_L
                            O_CLEAR, O_COND, O_FALLBACK, O_FEASIBLE, O_LENGTH_OK, O_MARGIN,
                            O_MIN_CLEAR, O_Q, O_RANK, O_SIGMA, O_STROKE_OK, O_TAU, O_ZETA,
                            ORDER_7)
-from .tolerances import (BOUND_SLACK, CONSTRAINT_TOLERANCE, JACOBI_TOLERANCE2, MARGIN_NOISE,
-                         RANK_TOLERANCE, ZERO_ROW_TOLERANCE)
+from .tolerances import (BOUND_SLACK, CONSTRAINT_TOLERANCE, DEGENERATE_REDO, JACOBI_TOLERANCE2,
+                         MARGIN_NOISE, PARALLEL_REDO, RANK_TOLERANCE, ZERO_ROW_TOLERANCE)
 
 __all__ = ['LANES', 'DEFAULT_SWEEPS', 'EXPECTED_COMPILE', 'check_rows_simd']
 
@@ -90,10 +90,6 @@ MIN_SWEEPS = 5
 # ... and further sweeps, block by block, while some pose of the block would still rotate,
 # up to DEFAULT_SWEEPS in all (FastChecker.sweeps); a pose not converged then is redone.
 DEFAULT_SWEEPS = 8
-# Near-parallel null-space rows: |det| <= this |n_a| |n_b| is redone per pose (numpy's own
-# parallel threshold is 1e-12).
-_PARALLEL_REDO = 1e-6
-_DEGENERATE_REDO = 1e-9
 
 # fastmath off: 'contract' (FMA) gave -5 % time with the same agreement, but LLVM fuses
 # differently in the prange variant, so serial and parallel results differed in the last
@@ -539,7 +535,7 @@ def _tension(P, geo, rot, M, Q, V, offs, units, w, tau, lo, hi, invd, E, nrm, S,
         for j in range(k + 1, 8):
             for l in range(_L):
                 det = fma(Q[k, 6, l], Q[j, 7, l], -(Q[k, 7, l] * Q[j, 6, l]))   # n_k x n_j
-                parallel = abs(det) <= _PARALLEL_REDO * (nrm[k, l] * nrm[j, l])
+                parallel = abs(det) <= PARALLEL_REDO * (nrm[k, l] * nrm[j, l])
                 redo[l] = 1.0 if parallel else redo[l]
                 inv = 1.0 / (det if not parallel else 1.0)
                 invd[k, j, l] = inv
@@ -626,7 +622,7 @@ def _tension(P, geo, rot, M, Q, V, offs, units, w, tau, lo, hi, invd, E, nrm, S,
     for l in range(_L):
         feasible = S[6, l] > 0.0
         area2 = S[7, l]
-        degenerate = not abs(area2) > _DEGENERATE_REDO * S[10, l]
+        degenerate = not abs(area2) > DEGENERATE_REDO * S[10, l]
         redo[l] = 1.0 if (feasible and degenerate) else redo[l]
         den = 3.0 * area2 if not degenerate else 1.0
         S[11, l] = S[4, l] + S[8, l] / den if not degenerate else S[4, l]

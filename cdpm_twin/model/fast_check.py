@@ -76,8 +76,8 @@ from .numba_cache import compile_notice
 from .pose import as_pose_batch
 from .safety import CRITERIA, SafetyThresholds
 from .tolerances import (BOUND_SLACK, CONSTRAINT_TOLERANCE, DEGENERATE_AREA_TOLERANCE,
-                         JACOBI_MAX_SWEEPS, JACOBI_TOLERANCE2, MARGIN_NOISE, PARALLEL_TOLERANCE,
-                         RANK_TOLERANCE, ZERO_ROW_TOLERANCE)
+                         GRAM_SHIFT_SLACK, JACOBI_MAX_SWEEPS, JACOBI_TOLERANCE2, MARGIN_NOISE,
+                         PARALLEL_TOLERANCE, RANK_TOLERANCE, ZERO_ROW_TOLERANCE)
 
 __all__ = ['FastChecker', 'FastResult', 'ROW_FIELDS', 'rates_one', 'warm_up']
 
@@ -777,7 +777,7 @@ def _safe_into(pose, geo, segs, pairs, rsum, row, work):
         for j in range(i, 7):
             frob2 += T[i, j] * T[i, j]
     upper1 = math.sqrt(frob2) * (1.0 + BOUND_SLACK)      # >= sigma_1(T)
-    shift2 = (thr * (1.0 + BOUND_SLACK)) ** 2 + 1e-14 * frob2
+    shift2 = (thr * (1.0 + BOUND_SLACK)) ** 2 + GRAM_SHIFT_SLACK * frob2
     if thr > 0.0 and _gram_minus_shift_is_pd(T, shift2, work[W_C]):
         lower7 = thr
     else:

@@ -19,10 +19,9 @@ import math
 import numba
 import numpy as np
 
+from .tolerances import FK_JACOBI_MAX_SWEEPS, FLOAT64_EPS, FLOAT64_TINY
+
 _JIT = dict(cache=True, fastmath=False, error_model='numpy', nogil=True)
-_EPS = 2.220446049250313e-16           # np.finfo(float).eps
-_TINY = 2.2250738585072014e-308        # np.finfo(float).tiny
-_JACOBI_SWEEPS = 60            # a 6-column Jacobi SVD converges in ~5-8 sweeps
 
 
 @numba.njit(**_JIT)
@@ -48,7 +47,7 @@ def _svd(a, w, u, s, v, warm):
         for i in range(n):
             for j in range(n):
                 v[i, j] = 1.0 if i == j else 0.0
-    for _sweep in range(_JACOBI_SWEEPS):
+    for _sweep in range(FK_JACOBI_MAX_SWEEPS):
         rotated = False
         for p in range(n - 1):
             for q in range(p + 1, n):
@@ -57,7 +56,7 @@ def _svd(a, w, u, s, v, warm):
                     alpha += w[i, p] * w[i, p]
                     beta += w[i, q] * w[i, q]
                     gamma += w[i, p] * w[i, q]
-                if gamma == 0.0 or abs(gamma) <= _EPS * math.sqrt(alpha * beta):
+                if gamma == 0.0 or abs(gamma) <= FLOAT64_EPS * math.sqrt(alpha * beta):
                     continue
                 rotated = True
                 zeta = (beta - alpha) / (2.0 * gamma)
@@ -245,7 +244,7 @@ def solve_one(frame, local, shift, stroke, measured, start, max_iterations, tole
                 for j in range(6):
                     x[j] = trial[j]
                 # Nielsen's update, as solve_batch
-                rho = actual / max(predicted, _TINY)
+                rho = actual / max(predicted, FLOAT64_TINY)
                 mu = max(mu * max(1 / 3, 1 - (2 * rho - 1) ** 3), min_damping)
                 nu = 2.0
                 break

@@ -44,37 +44,9 @@ from .kinematics import inverse_kinematics, jacobian_pose
 from .manipulator import Manipulator
 from .numba_cache import compile_notice
 from .pose import POSE_SIZE
-
-# The solve is converged when the Gauss-Newton step (the solver's estimate of its remaining
-# error) is at most this in every coordinate (m and rad). Convergence is quadratic for
-# consistent lengths, so the pose is then exact to round-off (~1e-14 m).
-STEP_TOLERANCE = 1e-11
-# Largest |l_meas - l(X)| of a consistent solution, m (default of `residual_tolerance_m`). A
-# consistent solve leaves ~1e-14 m; this leaves room for encoder noise of a real winch
-# (~0.1 mm) and still exposes a cable that is slack or mis-zeroed by a millimetre or more.
-RESIDUAL_TOLERANCE_M = 1e-3
-# sigma_min (m per m or m per rad) of dl/dX (m x 6) below which the solution is 'singular'
-# (a pose error of 1 mm would change the lengths by less than 1e-9 mm).
-SINGULAR_SIGMA_MIN = 1e-6
-# Singular values below this fraction of the largest are dropped from the Gauss-Newton step
-# (a pseudo-inverse step, so a near-singular start does not throw the pose away).
-STEP_RCOND = 1e-12
-# A measured stroke may lie outside [stroke_min, stroke_max] by this much (m) before the input
-# is invalid (encoder noise at the end stops); the pose keeps the measured value.
-STROKE_RANGE_TOLERANCE_M = 1e-3
-# ... or when the pose is stationary: |J^T r| <= this * sigma_max |r|, i.e. the residual is
-# orthogonal (to 1e-7 rad) to every direction the pose can move the lengths in: the
-# least-squares minimum of lengths no pose reproduces exactly. Round-off in the sum of squares
-# stops the descent at ~1e-8 (measured: 4e-9 .. 7e-8 where no damped step reduced it).
-GRADIENT_TOLERANCE = 1e-7
-MAX_ITERATIONS = 100
-# Levenberg damping mu (lambda = mu sigma_max^2): a warm start begins nearly Gauss-Newton;
-# failed steps raise mu (x2, x4, x8 ...), accepted ones lower it by their gain ratio
-# (Nielsen 1999); above MAX_DAMPING the step is ~1e-12 of the Gauss-Newton step and the
-# solve has stagnated.
-INITIAL_DAMPING = 1e-6
-MIN_DAMPING = 1e-12
-MAX_DAMPING = 1e12
+from .tolerances import (GRADIENT_TOLERANCE, INITIAL_DAMPING, MAX_DAMPING, MAX_ITERATIONS,
+                         MIN_DAMPING, RESIDUAL_TOLERANCE_M, SINGULAR_SIGMA_MIN, STEP_RCOND,
+                         STEP_TOLERANCE, STROKE_RANGE_TOLERANCE_M)
 
 STATUS_CONVERGED = 'converged'
 STATUS_DID_NOT_CONVERGE = 'did not converge'

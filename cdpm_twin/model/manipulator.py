@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from .tolerances import COINCIDENT_TOLERANCE_M, UNIT_AXIS_TOLERANCE
+
 BODY_LOWER = 2
 BODY_UPPER = 3
 
@@ -58,9 +60,6 @@ OPTIONAL_KEYS = {
     'rate_limits.cable_accel_max': 20.0,
     'rate_limits.stroke_accel_max': 20.0,
 }
-
-# Two points closer than this are "coincident" (m): a cable or segment of zero length.
-COINCIDENT_TOLERANCE_M = 1e-9
 
 
 class ManipulatorFileError(ValueError):
@@ -251,7 +250,7 @@ def manipulator_from_dict(params: dict, source: str = '') -> Manipulator:
             fail(name, f'cable_{i + 1} and cable_{j + 1} coincide at {points[i].tolist()}')
     axis = values['prismatic.axis']
     norm = float(np.linalg.norm(axis))
-    if abs(norm - 1.0) > 1e-9:
+    if abs(norm - 1.0) > UNIT_AXIS_TOLERANCE:
         fail('prismatic.axis', f'must be a unit vector, has length {norm:.12g}')
     s_min, s_max = values['prismatic.stroke_min'], values['prismatic.stroke_max']
     if s_min > s_max:

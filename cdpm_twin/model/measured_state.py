@@ -23,8 +23,7 @@ import numpy as np
 from .fast_check import FastChecker, FastResult
 from .forward_kinematics import STATUS_CONVERGED, ForwardKinematicsResult, forward_kinematics
 from .manipulator import Manipulator
-
-REST_SPEED_MPS = 1e-3     # actuators this slow are at rest: an inconsistency is then a fault
+from .tolerances import REST_SPEED_MPS
 
 
 @dataclasses.dataclass(frozen=True)

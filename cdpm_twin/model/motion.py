@@ -139,6 +139,9 @@ from .pose import as_pose_batch, euler_rate_matrix, rotation_matrix
 from .safety import SafetyReport, SafetyThresholds, check_poses
 from .segments import segment_distance, segment_distance_kernel
 from .statics import force_closure
+from .tolerances import (BRACKET_ROUNDING, MARGIN_NOISE, RANK_TOLERANCE, REFINE_FRACTION,
+                         REFINE_MIN_STEP, ZERO_ROW_TOLERANCE)
+from .tolerances import MOTION_TOLERANCE as DEFAULT_TOLERANCE
 
 __all__ = [
     'MotionCheck',
@@ -150,7 +153,6 @@ __all__ = [
     'step_rate_bounds',
 ]
 
-DEFAULT_TOLERANCE = 1e-6
 # Evaluations allowed per figure and step before giving up (a veto, located=False). Only a
 # motion that stays within ~1e-5 of a threshold over a long stretch comes near it.
 DEFAULT_BUDGET = 20000
@@ -159,10 +161,8 @@ DEFAULT_BUDGET = 20000
 _LOCATE_ITERATIONS = 400
 # The matrix criteria's steps keep every cable length above this fraction of its value.
 _LENGTH_FRACTION = 0.9
-# Relative rank tolerance of `statics.force_closure`.
-_RANK_TOLERANCE = 1e-9
-# Refinement of a located bracket: stop below this fraction of tau.
-_REFINE_FRACTION = 1e-3
+# Refinement of a located bracket: at most this many iterations (stops below REFINE_FRACTION
+# of tau).
 _REFINE_ITERATIONS = 60
 
 # Figure kinds (the figure index j runs over pairs, then cables (min, max), then J, then A).
@@ -347,7 +347,7 @@ def _matrix_rates(geo: _Geometry, b: StepRateBounds, lengths: np.ndarray):
 def _fc_lipschitz_step(f, nu, sigma6, sigma1, rate_a, cap):
     """First-order certified step of the force-closure figure f = margin - threshold > 0."""
     x_margin = f * nu * sigma6 / (1.0 + f * (1.0 + nu))
-    x_rank = (sigma6 - _RANK_TOLERANCE * sigma1) / (1.0 + _RANK_TOLERANCE)
+    x_rank = (sigma6 - RANK_TOLERANCE * sigma1) / (1.0 + RANK_TOLERANCE)
     x = np.maximum(np.minimum(x_margin, x_rank), 0.0)
     return np.minimum(cap, _divide(x, rate_a))
 
@@ -445,8 +445,8 @@ def _force_closure_steps(f, thr_fc, amat, a_dot, cap, rate_a, acc_a):
         g_dot = np.einsum('nmd,nd->nm', tangential, direction) / norms
         d0 = np.minimum(cap, _divide(nu * s6, 4.0 * rate_a))
         # keep the numerical rank at 6 (sigma_6 / sigma_1 > 1e-9) on the interval
-        d0 = np.minimum(d0, 0.5 * _divide(s6 - _RANK_TOLERANCE * s1,
-                                          (1.0 + _RANK_TOLERANCE) * rate_a))
+        d0 = np.minimum(d0, 0.5 * _divide(s6 - RANK_TOLERANCE * s1,
+                                          (1.0 + RANK_TOLERANCE) * rate_a))
         sigma_low = s6 - rate_a * d0
         norm_low = norms - (rate_a * d0 / sigma_low)[:, None]
         n_acc = 3.0 * rate_a ** 2 / sigma_low ** 2 + acc_a / sigma_low
@@ -688,7 +688,7 @@ def _refine(evaluate_one, strict, a, fa, b, fb, tau):
     t found, a the largest passing t below it (not proven: only b and the input a are)."""
     evaluations = 0
     side = 0
-    target = max(_REFINE_FRACTION * tau, 4e-16 * max(1.0, abs(b)))
+    target = max(REFINE_FRACTION * tau, BRACKET_ROUNDING * max(1.0, abs(b)))
     fa_w, fb_w = fa, fb
     for it in range(_REFINE_ITERATIONS):
         width = b - a
@@ -839,7 +839,7 @@ def _finish(manip, geo, thr, x0, x1, tol, tau, outcome, figures_kind, stroke_t, 
     """Pick the first failure over every figure (refining brackets) and build the result."""
     best_t, best_j, best_located = math.inf, -1, True
     if stroke_t is not None:
-        best_t = min(1.0, stroke_t + max(_REFINE_FRACTION * tau, 1e-12)) if stroke_t > 0 else 0.0
+        best_t = min(1.0, stroke_t + max(REFINE_FRACTION * tau, REFINE_MIN_STEP)) if stroke_t > 0 else 0.0
         best_j = -2
     state = outcome.state
     candidates = np.flatnonzero(state == _FAILED)
@@ -1019,7 +1019,7 @@ def _nb_force_closure(amat):
     s1 = sv[0]
     rank = 0
     for i in range(6):
-        if sv[i] > _RANK_TOLERANCE * s1:
+        if sv[i] > RANK_TOLERANCE * s1:
             rank += 1
     if s1 <= 0:
         rank = 0
@@ -1042,7 +1042,7 @@ def _nb_force_closure(amat):
         nu = min(nu, norms[k])
     any_zero = False
     for k in range(m):
-        if norms[k] <= 1e-10 * largest:
+        if norms[k] <= ZERO_ROW_TOLERANCE * largest:
             theta[k] = theta[arg]
             any_zero = True
     _nb_sort(theta)
@@ -1052,7 +1052,7 @@ def _nb_force_closure(amat):
     margin = -math.cos(0.5 * gap)
     if any_zero:
         margin = min(margin, 0.0)
-    if abs(margin) <= 1e-12 * (s1 / s6):
+    if abs(margin) <= MARGIN_NOISE * (s1 / s6):
         margin = 0.0
     return margin, s6, s1, nu, u_mat, sv, vh
 
@@ -1280,7 +1280,7 @@ def _nb_fc_steps(f, thr_fc, s6, s1, nu, u_mat, sv, vh, adot, cap, rate_a, acc_a)
     if not f > 0:
         return 0.0, 0.0
     x_margin = f * nu * s6 / (1.0 + f * (1.0 + nu))
-    x_rank = (s6 - _RANK_TOLERANCE * s1) / (1.0 + _RANK_TOLERANCE)
+    x_rank = (s6 - RANK_TOLERANCE * s1) / (1.0 + RANK_TOLERANCE)
     lip = min(cap, _nb_div(max(min(x_margin, x_rank), 0.0), rate_a))
     m = vh.shape[0]
     # A^+ A' N (m, 2), N = rows 6, 7 of Vh transposed
@@ -1320,7 +1320,7 @@ def _nb_fc_steps(f, thr_fc, s6, s1, nu, u_mat, sv, vh, adot, cap, rate_a, acc_a)
     middle = start + 0.5 * best_gap
     lx, ly = -math.cos(middle), -math.sin(middle)
     d0 = min(cap, _nb_div(nu * s6, 4.0 * rate_a))
-    d0 = min(d0, 0.5 * _nb_div(s6 - _RANK_TOLERANCE * s1, (1.0 + _RANK_TOLERANCE) * rate_a))
+    d0 = min(d0, 0.5 * _nb_div(s6 - RANK_TOLERANCE * s1, (1.0 + RANK_TOLERANCE) * rate_a))
     sigma_low = s6 - rate_a * d0
     if not sigma_low > 0:
         return lip, lip
@@ -1372,7 +1372,7 @@ def _nb_figure_from_raw(j, raw, n_pairs, m, thr_c, thr_s, thr_fc, l_min, l_max, 
         return f, 0.0
     s6, s1, nu = raw[n_pairs + m + 2], raw[n_pairs + m + 3], raw[n_pairs + m + 4]
     x_margin = f * nu * s6 / (1.0 + f * (1.0 + nu))
-    x_rank = (s6 - _RANK_TOLERANCE * s1) / (1.0 + _RANK_TOLERANCE)
+    x_rank = (s6 - RANK_TOLERANCE * s1) / (1.0 + RANK_TOLERANCE)
     return f, min(cap, _nb_div(max(min(x_margin, x_rank), 0.0), rate_a))
 
 
@@ -1602,7 +1602,7 @@ def _nb_motion(x0, x1, raw0, raw1, active, strict, frame, local, upper, axis, co
         if b > a:
             st = strict[j]
             side = 0
-            target = max(_REFINE_FRACTION * tau, 4e-16 * max(1.0, abs(b)))
+            target = max(REFINE_FRACTION * tau, BRACKET_ROUNDING * max(1.0, abs(b)))
             fa_w, fb_w = fa, fb
             for it in range(_REFINE_ITERATIONS):
                 width = b - a
@@ -1761,7 +1761,7 @@ def _check_motion_compiled(kern: _Kernel, x0, x1, thr, tol, flags, criteria, fve
         x0, x1, raw0, raw1, True, kern.pts3, fvec, geo.pair_points, flags, state, out_f)
     evaluations += spent
     if stroke_t is not None:
-        t_stroke = min(1.0, stroke_t + max(_REFINE_FRACTION * tau, 1e-12)) if stroke_t > 0 else 0.0
+        t_stroke = min(1.0, stroke_t + max(REFINE_FRACTION * tau, REFINE_MIN_STEP)) if stroke_t > 0 else 0.0
         if t_stroke < best_t:
             best_j, best_t, located = -2, t_stroke, True
             certified = min(certified, stroke_t)

@@ -44,6 +44,7 @@ import numpy as np
 
 from .manipulator import Manipulator
 from .safety import SafetyReport, SafetyThresholds, check_poses
+from .tolerances import GRID_ROUNDING, STEP_FLOOR_M, STEP_SLACK_M
 
 # Default limit on how far s23 may move between two consecutive commands (m). The thesis's
 # trajectory a moves s23 by 0.02 m a step; 0.05 m leaves room to follow faster changes.
@@ -62,8 +63,6 @@ PLAN_MARGIN_CAP = 5.0
 # Tie-break in the plan: cost per max_stroke_step_m moved, so that among (nearly) equally
 # safe paths the one that moves the prismatic joint least wins.
 _PLAN_MOVE_COST = 1e-3
-# Numerical slack on the step limit (m): grid strokes are linspace values.
-_STEP_SLACK_M = 1e-9
 # Largest stroke grid of the plan at half-step spacing (see `_plan`).
 _PLAN_MAX_GRID = 201
 
@@ -311,7 +310,7 @@ def _check_fixed_gaps(poses: np.ndarray, free: np.ndarray, step: float) -> None:
     """Two given strokes must be reachable from each other within the step limit."""
     fixed = np.flatnonzero(~free)
     for a, b in zip(fixed[:-1], fixed[1:]):
-        if abs(poses[b, 6] - poses[a, 6]) > step * (b - a) + _STEP_SLACK_M and b - a > 1:
+        if abs(poses[b, 6] - poses[a, 6]) > step * (b - a) + STEP_SLACK_M and b - a > 1:
             raise ValueError(
                 f'resolve_trajectory_strokes: the given strokes {poses[a, 6]:g} m (pose '
                 f'{a + 1}) and {poses[b, 6]:g} m (pose {b + 1}) are too far apart for '
@@ -324,9 +323,9 @@ def _plan(manipulator, poses, free, thresholds, step, samples, scales):
     span = s_max - s_min
     # grid spacing at most half the step limit, so the plan can move by 1 or 2 grid steps;
     # for a very small limit, spacing = the limit (bounds the work to ~span/step strokes)
-    count = max(int(samples), int(math.ceil(span / (step / 2.0) - 1e-9)) + 1, 2)
+    count = max(int(samples), int(math.ceil(span / (step / 2.0) - GRID_ROUNDING)) + 1, 2)
     if count > _PLAN_MAX_GRID:
-        count = max(int(samples), int(math.ceil(span / step - 1e-9)) + 1, 2)
+        count = max(int(samples), int(math.ceil(span / step - GRID_ROUNDING)) + 1, 2)
     grid = np.linspace(s_min, s_max, count)
     index = np.flatnonzero(free)
     terms = evaluate_strokes(manipulator, poses[index, :6], np.broadcast_to(grid, (len(index),
@@ -352,9 +351,9 @@ def _plan(manipulator, poses, free, thresholds, step, samples, scales):
     back = []
     for k in range(1, n):
         move = np.abs(states[k][:, None] - states[k - 1][None, :])
-        total = value[None, :] - _PLAN_MOVE_COST * move / max(step, 1e-12)
+        total = value[None, :] - _PLAN_MOVE_COST * move / max(step, STEP_FLOOR_M)
         # two given strokes in a row are the caller's business, not a constraint
-        allowed = (move <= step + _STEP_SLACK_M) | (not free[k] and not free[k - 1])
+        allowed = (move <= step + STEP_SLACK_M) | (not free[k] and not free[k - 1])
         total = np.where(allowed, total, -np.inf)
         arg = np.argmax(total, axis=1)
         value = total[np.arange(len(arg)), arg] + rewards[k]

@@ -39,6 +39,11 @@ from typing import Any
 
 import numpy as np
 
+from .tolerances import (CONSTRAINT_TOLERANCE, DEGENERATE_AREA_TOLERANCE, LDP_INFEASIBLE_RESIDUAL,
+                         LDP_POLISH_TOLERANCE, LP_CLOSURE_THRESHOLD, MARGIN_NOISE,
+                         PARALLEL_TOLERANCE, RANK_TOLERANCE, THESIS_ZERO, WRENCH_RANGE_TOLERANCE,
+                         ZERO_ROW_TOLERANCE)
+
 # scipy.optimize and scipy.spatial are imported where used (NNLS fallback, LP references,
 # hull of eq. 2.3.3): at module level they were ~1 s of every node's start-up
 
@@ -47,23 +52,6 @@ WRENCH_DIM = 6
 # Poses per chunk in the vectorised polygon code: bounds the (chunk, 112, 8) work arrays to a
 # few tens of MB.
 _POLYGON_CHUNK = 4096
-# A null-space row whose norm is below this fraction of the largest row norm is treated as
-# zero (the cable's tension cannot be changed by the null space).
-_ZERO_ROW_TOLERANCE = 1e-10
-# Two constraint lines are parallel when |det| <= this * |g_i| |g_j|.
-_PARALLEL_TOLERANCE = 1e-12
-# A polygon with |2 area| <= this * extent^2 is degenerate (a point or a segment).
-_DEGENERATE_AREA_TOLERANCE = 1e-12
-# Tolerance on constraints, relative to max(1 N, the largest |bound - particular tension|).
-_CONSTRAINT_TOLERANCE = 1e-9
-# |margin| <= this * sigma_1 / sigma_6 is rounding noise of the null-space basis: set to 0.
-_MARGIN_NOISE = 1e-12
-# Entries of A with |a| <= this * (largest |a| of its row) count as 0 in eq. 2.3.3.
-_THESIS_ZERO = 1e-12
-# LP threshold for the force-closure reference: closed iff the optimal t exceeds this.
-LP_CLOSURE_THRESHOLD = 1e-12
-# NNLS residual norms below this mean "the least-distance problem is infeasible".
-_LDP_INFEASIBLE_RESIDUAL = 1e-12
 
 
 # ----------------------------------------------------------------------------------------
@@ -227,7 +215,7 @@ def sector_margin(N: Any) -> np.ndarray:
     N = np.asarray(N, dtype=float)
     x, y = N[..., 0], N[..., 1]
     norm = np.hypot(x, y)
-    zero = norm <= _ZERO_ROW_TOLERANCE * np.max(norm, axis=-1, keepdims=True)
+    zero = norm <= ZERO_ROW_TOLERANCE * np.max(norm, axis=-1, keepdims=True)
     theta = np.arctan2(y, x)
     # A zero row has no direction; give it the angle of the longest row so it opens no gap.
     reference = np.take_along_axis(theta, np.argmax(norm, axis=-1)[..., None], axis=-1)
@@ -253,7 +241,7 @@ def _least_distance(G: np.ndarray, h: np.ndarray):
     f[n] = 1.0
     import scipy.optimize
     u, rnorm = scipy.optimize.nnls(E, f, maxiter=50 * (G.shape[0] + n + 1))
-    if rnorm <= _LDP_INFEASIBLE_RESIDUAL:
+    if rnorm <= LDP_INFEASIBLE_RESIDUAL:
         return None
     r = E @ u - f
     x = -r[:n] / r[n]
@@ -262,7 +250,7 @@ def _least_distance(G: np.ndarray, h: np.ndarray):
     active = u > 0
     if np.any(active):
         polished = np.linalg.lstsq(G[active], h[active] / scale, rcond=None)[0]
-        if np.all(G @ polished >= h / scale - 1e-12 * max(1.0, float(np.linalg.norm(polished)))):
+        if np.all(G @ polished >= h / scale - LDP_POLISH_TOLERANCE * max(1.0, float(np.linalg.norm(polished)))):
             x = polished
     return x * scale
 
@@ -287,7 +275,7 @@ def null_space_margin(N: Any) -> float:
     if N.shape[1] == 0 or N.shape[0] == 0:
         return -1.0
     norm = np.linalg.norm(N, axis=1)
-    zero = norm <= _ZERO_ROW_TOLERANCE * np.max(norm)
+    zero = norm <= ZERO_ROW_TOLERANCE * np.max(norm)
     directions = N[~zero] / norm[~zero, None]
     cap = 0.0 if np.any(zero) else 1.0
     if N.shape[1] == 1:
@@ -313,14 +301,14 @@ def null_space_margin(N: Any) -> float:
 def _closure_margin_d1(null_vectors: np.ndarray) -> np.ndarray:
     """m = 7, rank 6, vectorised: (P, 7) null vectors -> margin in {-1, 0, 1}."""
     norm = np.abs(null_vectors)
-    zero = norm <= _ZERO_ROW_TOLERANCE * np.max(norm, axis=-1, keepdims=True)
+    zero = norm <= ZERO_ROW_TOLERANCE * np.max(norm, axis=-1, keepdims=True)
     positive = np.all((null_vectors > 0) | zero, axis=-1)
     negative = np.all((null_vectors < 0) | zero, axis=-1)
     margin = np.where(positive | negative, 1.0, -1.0)
     return np.where(np.any(zero, axis=-1), np.minimum(margin, 0.0), margin)
 
 
-def force_closure(A: Any, rank_tolerance: float = 1e-9) -> ForceClosure:
+def force_closure(A: Any, rank_tolerance: float = RANK_TOLERANCE) -> ForceClosure:
     """Exact force-closure test of structure matrices A (..., 6, m).
 
     A pose is force-closed iff rank(A) = 6 and some tau > 0 (every component) has A tau = 0:
@@ -359,12 +347,12 @@ def force_closure(A: Any, rank_tolerance: float = 1e-9) -> ForceClosure:
             # horizontal, margin exactly 0) come out as +-1e-16: treat margins within the
             # null-space rounding error (~ eps * condition number) as 0, i.e. not closed.
             condition = s[:, 0] / np.where(full, s[:, WRENCH_DIM - 1], 1.0)
-            noise = _MARGIN_NOISE * condition
+            noise = MARGIN_NOISE * condition
             margin = np.where(full & (np.abs(margin) <= noise), 0.0, margin)
     return ForceClosure(margin=margin.reshape(batch), rank=rank.reshape(batch))
 
 
-def force_closure_lp(A: Any, rank_tolerance: float = 1e-9) -> np.ndarray:
+def force_closure_lp(A: Any, rank_tolerance: float = RANK_TOLERANCE) -> np.ndarray:
     """Reference force-closure test, one HiGHS LP per pose (slow): (..., 6, m) -> (...) bool.
 
     Closed iff rank(A) = 6 (np.linalg.matrix_rank, singular values above rank_tolerance times
@@ -401,7 +389,7 @@ def force_closure_lp(A: Any, rank_tolerance: float = 1e-9) -> np.ndarray:
     return closed.reshape(batch)
 
 
-def force_closure_thesis(A: Any, rank_tolerance: float = 1e-9) -> np.ndarray:
+def force_closure_thesis(A: Any, rank_tolerance: float = RANK_TOLERANCE) -> np.ndarray:
     """The thesis's eq. 2.3.3, kept for comparison: (..., 6, m) -> (...) bool.
 
     True iff rank(A) = 6 and every ROW of A has a strictly negative and a strictly positive
@@ -417,7 +405,7 @@ def force_closure_thesis(A: Any, rank_tolerance: float = 1e-9) -> np.ndarray:
     rank = _rank(np.linalg.svd(A, compute_uv=False), tol)
     # rounding noise must not create a sign: entries tiny against their row count as 0
     row_scale = np.max(np.abs(A), axis=-1, keepdims=True)
-    A = np.where(np.abs(A) <= _THESIS_ZERO * row_scale, 0.0, A)
+    A = np.where(np.abs(A) <= THESIS_ZERO * row_scale, 0.0, A)
     mixed = np.all((A.min(axis=-1) < 0) & (A.max(axis=-1) > 0), axis=-1)
     return np.asarray((rank == WRENCH_DIM) & mixed)
 
@@ -452,7 +440,7 @@ def _pair_vertices(N: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     cb = np.where(upper_b, hi[:, b], lo[:, b])
     det = na[..., 0] * nb[..., 1] - na[..., 1] * nb[..., 0]
     scale = np.hypot(na[..., 0], na[..., 1]) * np.hypot(nb[..., 0], nb[..., 1])
-    ok = np.abs(det) > _PARALLEL_TOLERANCE * scale
+    ok = np.abs(det) > PARALLEL_TOLERANCE * scale
     det = np.where(ok, det, 1.0)
     vx = (ca * nb[..., 1] - cb * na[..., 1]) / det
     vy = (na[..., 0] * cb - nb[..., 0] * ca) / det
@@ -488,7 +476,7 @@ def _polygon_centroid(V: np.ndarray, valid: np.ndarray):
     cross = rel[..., 0] * nxt[..., 1] - nxt[..., 0] * rel[..., 1]
     area2 = np.sum(cross, axis=-1)
     extent2 = np.max(np.sum(rel * rel, axis=-1), axis=-1)
-    degenerate = np.abs(area2) <= _DEGENERATE_AREA_TOLERANCE * extent2
+    degenerate = np.abs(area2) <= DEGENERATE_AREA_TOLERANCE * extent2
     safe = np.where(degenerate, 1.0, 3.0 * area2)
     cx = np.sum((rel[..., 0] + nxt[..., 0]) * cross, axis=-1) / safe
     cy = np.sum((rel[..., 1] + nxt[..., 1]) * cross, axis=-1) / safe
@@ -504,7 +492,7 @@ def _barycentric_chunk(A, w, tmin, tmax, U, s, Vh):
     N = Vh[:, WRENCH_DIM:, :].swapaxes(-1, -2)                 # (P, 8, 2), orthonormal
     tau_p = np.einsum('pmj,pj->pm', pinv, w)
     lo, hi = tmin - tau_p, tmax - tau_p
-    tol = _CONSTRAINT_TOLERANCE * np.maximum(
+    tol = CONSTRAINT_TOLERANCE * np.maximum(
         1.0, np.maximum(np.max(np.abs(lo), axis=-1), np.max(np.abs(hi), axis=-1)))
     V, ok = _pair_vertices(N, lo, hi)
     valid = ok & _inside_slabs(N, V, lo, hi, tol)
@@ -527,13 +515,13 @@ def _closest_to_mid(A_p, w_p, tmin_p, tmax_p, tol_rank):
     pinv = Vh[:r].T @ (U[:, :r].T / s[:r, None])
     tau_p = pinv @ w_p
     scale = max(1.0, float(np.max(np.abs(w_p))))
-    if np.linalg.norm(A_p @ tau_p - w_p) > 1e-9 * scale:
+    if np.linalg.norm(A_p @ tau_p - w_p) > WRENCH_RANGE_TOLERANCE * scale:
         return None   # w not in the range of A: no tensions at all balance it
     N = Vh[r:].T                                   # (m, m - r)
     mid = 0.5 * (tmin_p + tmax_p)
     G = np.vstack([N, -N])
     h = np.concatenate([tmax_p - tau_p, tau_p - tmin_p])
-    tol = _CONSTRAINT_TOLERANCE * max(1.0, float(np.max(np.abs(h))))
+    tol = CONSTRAINT_TOLERANCE * max(1.0, float(np.max(np.abs(h))))
     if N.shape[1] == 0:
         tau = tau_p
     else:
@@ -550,7 +538,7 @@ def _closest_to_mid(A_p, w_p, tmin_p, tmax_p, tol_rank):
 
 
 def distribute_tensions(A: Any, wrench_external: Any, tension_min: Any, tension_max: Any,
-                        rank_tolerance: float = 1e-9, method: str = 'auto') -> TensionDistribution:
+                        rank_tolerance: float = RANK_TOLERANCE, method: str = 'auto') -> TensionDistribution:
     """Cable tensions tau (N) with A tau = w_ext and tension_min <= tau <= tension_max.
 
     A: (..., 6, m) structure matrices; wrench_external: (..., 6) [N; N m about O2], world frame;

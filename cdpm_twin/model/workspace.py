@@ -42,6 +42,7 @@ import numpy as np
 from .manipulator import Manipulator
 from .redundancy import MarginScales, stroke_margins
 from .safety import SafetyReport, SafetyThresholds, check_poses
+from .tolerances import BOUNDARY_TOLERANCE, GRID_ROUNDING
 
 WORKSPACE_CRITERIA = ('within_limits', 'collision_free', 'jacobian_regular', 'force_closed',
                       'wrench_feasible', 'collision_free_force_closed', 'safe')
@@ -78,7 +79,7 @@ def evaluate_poses(manipulator: Manipulator, poses, thresholds: SafetyThresholds
 def _axis_weights(nodes: np.ndarray, low: float, high: float, spacing: float) -> np.ndarray:
     """Trapezoidal weights of 1-D nodes for the interval [low, high]: 1 strictly inside, 1/2 on
     an end that is a node, 0 outside."""
-    tol = 1e-9 * max(1.0, spacing)
+    tol = GRID_ROUNDING * max(1.0, spacing)
     w = ((nodes > low - tol) & (nodes < high + tol)).astype(float)
     w[np.abs(nodes - low) <= tol] = 0.5
     w[np.abs(nodes - high) <= tol] = 0.5
@@ -144,7 +145,7 @@ def box_grid(bounds, resolution_m: float) -> Grid:
         low, high = float(low), float(high)
         if not (math.isfinite(low) and math.isfinite(high) and high >= low):
             raise ValueError(f'bounds for {name}: need finite low <= high, got {low}, {high}')
-        n = int(math.ceil((high - low) / resolution_m - 1e-9))
+        n = int(math.ceil((high - low) / resolution_m - GRID_ROUNDING))
         axes.append(low + resolution_m * np.arange(n + 1))
         box.append((low, low + n * resolution_m))
     return Grid(axes[0], axes[1], axes[2], resolution_m, tuple(box))
@@ -337,7 +338,7 @@ class FirstFailure:
 
 
 def first_failure(manipulator: Manipulator, start_poses, coordinate: int, direction: float,
-                  span: float, step: float, tolerance: float = 1e-6,
+                  span: float, step: float, tolerance: float = BOUNDARY_TOLERANCE,
                   criterion: str = 'safe', thresholds: SafetyThresholds | None = None
                   ) -> FirstFailure:
     """Scan then bisect, along pose coordinate `coordinate` (0..6) in direction +1 or -1, for
@@ -405,7 +406,7 @@ class RotationRange:
 
 
 def rotation_range(manipulator: Manipulator, point_m, strokes, axis: str = 'x',
-                   span: float = 0.8, step: float = 0.0025, tolerance: float = 1e-6,
+                   span: float = 0.8, step: float = 0.0025, tolerance: float = BOUNDARY_TOLERANCE,
                    criteria=('collision_free', 'safe'), orientation=(0.0, 0.0, 0.0),
                    thresholds: SafetyThresholds | None = None) -> RotationRange:
     """First failure of each criterion rotating about `axis` ('x', 'y' or 'z': phi_x, phi_y,
@@ -450,7 +451,7 @@ class ColumnReach:
 
 
 def column_reach(manipulator: Manipulator, x_m: float, y_m: float, z_top_m: float,
-                 z_bottom_m: float, strokes, step: float = 0.01, tolerance: float = 1e-6,
+                 z_bottom_m: float, strokes, step: float = 0.01, tolerance: float = BOUNDARY_TOLERANCE,
                  criteria=('collision_free_force_closed', 'safe'), orientation=(0.0, 0.0, 0.0),
                  thresholds: SafetyThresholds | None = None) -> ColumnReach:
     """Descend from z_top to z_bottom at (x, y) (m, CS1) at a constant orientation for each
