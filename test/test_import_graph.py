@@ -135,12 +135,13 @@ def test_a_circle_is_found(tmp_path):
 
 
 def test_no_import_circle():
-    cycles = [c for c in find_cycles(import_graph()) if tuple(c) not in KNOWN_CIRCLES]
+    known = {frozenset(c) for c in KNOWN_CIRCLES}
+    cycles = [c for c in find_cycles(import_graph()) if frozenset(c) not in known]
     assert cycles == [], f'import circles among cdpm_twin modules: {cycles}'
 
 
 def test_known_circles_still_exist():
     """An allowance goes when its circle does."""
-    cycles = {tuple(c) for c in find_cycles(import_graph())}
-    gone = [c for c in KNOWN_CIRCLES if c not in cycles]
+    cycles = {frozenset(c) for c in find_cycles(import_graph())}
+    gone = [c for c in KNOWN_CIRCLES if frozenset(c) not in cycles]
     assert gone == [], f'circles fixed, drop them from KNOWN_CIRCLES: {gone}'

@@ -38,6 +38,30 @@ def test_digest_covers_the_modules_relative_imports_and_nothing_else(tmp_path):
     assert numba_cache.source_digest(kernel) not in (first, second)
 
 
+def test_digest_follows_imports_into_sibling_packages(tmp_path):
+    """A kernel in one subpackage that imports the reference's modules from another
+    (`from ..model.x import`, `from ..model import y`): an edit of those is a new digest, also
+    within one process (the memo watches every file of the digest)."""
+    for package in ('kernels', 'model'):
+        (tmp_path / package).mkdir()
+        _write(tmp_path / package / '__init__.py', '')
+    _write(tmp_path / 'model' / 'tolerances.py', 'TOL = 1e-9\n')
+    _write(tmp_path / 'model' / 'statics.py', 'X = 1\n')
+    _write(tmp_path / 'kernels' / 'kernel.py', '''
+        from ..model.tolerances import TOL
+        from ..model import statics  # noqa
+        ''')
+    kernel = str(tmp_path / 'kernels' / 'kernel.py')
+    seen = {os.path.relpath(p, tmp_path) for p in numba_cache._imported_files(kernel)}
+    assert {os.path.join('model', 'tolerances.py'), os.path.join('model', 'statics.py')} <= seen
+    first = numba_cache.source_digest(kernel)
+    _write(tmp_path / 'model' / 'tolerances.py', 'TOL = 1e-10\n')
+    second = numba_cache.source_digest(kernel)
+    assert second != first
+    _write(tmp_path / 'model' / 'statics.py', 'X = 2\n')
+    assert numba_cache.source_digest(kernel) not in (first, second)
+
+
 def test_the_kernels_dependencies_are_in_their_digest():
     """fast_check inlines segments' arithmetic and freezes statics' tolerances; motion inlines
     segments' kernel: an edit of any of them must give a new cache."""

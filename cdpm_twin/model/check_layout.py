@@ -1,6 +1,6 @@
 """The shared memory layout of the compiled safety check: one result row, the geometry vector
 and the pair tables, used by the per-pose kernels (`fast_check`), the SIMD batch kernel
-(`batch_check`) and its generator (`tools/gen_batch_kernels`).
+(`batch_check`) and its generator (`gen_batch_kernels`).
 
 A result row is float64 (flags 0.0 / 1.0); O_* are the offsets of its fields (`ROW_FIELDS`:
 name -> (offset, size)), the clearances (m, `collision.collision_model` pair order) from

@@ -20,7 +20,6 @@ kernel is defined).
 from __future__ import annotations
 
 import contextlib
-import functools
 import hashlib
 import os
 import re
@@ -66,16 +65,20 @@ def _imported_files(path: str) -> list[str]:
         for _ in range(len(dots) - 1):
             base = os.path.dirname(base)
         if module:
-            found.append(os.path.join(base, *module.split('.')) + '.py')
-        else:   # from . import a, b
-            for name in re.split(r'[,\s()]+', names):
-                if name and name != 'as':
-                    found.append(os.path.join(base, name) + '.py')
+            base = os.path.join(base, *module.split('.'))
+            if os.path.isfile(base + '.py'):
+                found.append(base + '.py')
+                continue
+            found.append(os.path.join(base, '__init__.py'))
+        # from . import a, b / from ..package import a, b: modules of a package
+        for name in re.split(r'[,\s()]+', names):
+            if name and name != 'as':
+                found.append(os.path.join(base, name) + '.py')
     return [f for f in found if os.path.isfile(f)]
 
 
-@functools.lru_cache(maxsize=None)
-def _digest_cached(path: str, _stamp: tuple) -> str:
+def _closure(path: str) -> list[str]:
+    """`path` and every file of this package it imports, transitively, sorted."""
     seen, todo = set(), [os.path.abspath(path)]
     while todo:
         current = todo.pop()
@@ -83,20 +86,39 @@ def _digest_cached(path: str, _stamp: tuple) -> str:
             continue
         seen.add(current)
         todo.extend(os.path.abspath(f) for f in _imported_files(current))
-    hasher = hashlib.sha256()
-    for name in sorted(seen):
-        hasher.update(os.path.relpath(name, _PACKAGE_ROOT).encode())
-        with open(name, 'rb') as handle:
-            hasher.update(hashlib.sha256(handle.read()).digest())
-    return hasher.hexdigest()
+    return sorted(seen)
+
+
+def _stamp(files) -> tuple:
+    stamps = []
+    for name in files:
+        try:
+            stamps.append(os.stat(name).st_mtime_ns)
+        except OSError:
+            stamps.append(None)
+    return tuple(stamps)
+
+
+# path -> (files of its digest, their modification times, digest): recomputed when one of
+# those files changes (a new import changes the importing file, so the closure is current)
+_DIGESTS: dict = {}
 
 
 def source_digest(path: str) -> str:
     """sha256 (hex) of the module at `path` and of every package module it imports."""
-    folder = os.path.dirname(os.path.abspath(path))
-    stamp = tuple((f, os.stat(os.path.join(folder, f)).st_mtime_ns)
-                  for f in sorted(os.listdir(folder)) if f.endswith('.py'))
-    return _digest_cached(os.path.abspath(path), stamp)
+    path = os.path.abspath(path)
+    memo = _DIGESTS.get(path)
+    if memo is not None and _stamp(memo[0]) == memo[1]:
+        return memo[2]
+    files = _closure(path)
+    stamp = _stamp(files)
+    hasher = hashlib.sha256()
+    for name in files:
+        hasher.update(os.path.relpath(name, _PACKAGE_ROOT).encode())
+        with open(name, 'rb') as handle:
+            hasher.update(hashlib.sha256(handle.read()).digest())
+    _DIGESTS[path] = (files, stamp, hasher.hexdigest())
+    return _DIGESTS[path][2]
 
 
 def _cache_dir(path: str) -> str:

@@ -43,10 +43,9 @@ def _compile_part(part: str) -> None:
 
 def _kernels_cached() -> bool:
     """Every kernel module of the nodes has a cache index for its present sources."""
-    from ..model import numba_cache
-    model = os.path.dirname(os.path.abspath(numba_cache.__file__))
-    return all(numba_cache.cache_is_warm(os.path.join(model, name))
-               for name in ('fast_check.py', 'motion.py', 'fk_kernel.py'))
+    from ..model import fast_check, fk_kernel, motion, numba_cache
+    return all(numba_cache.cache_is_warm(module.__file__)
+               for module in (fast_check, motion, fk_kernel))
 
 
 def _compile_in_parallel(parts) -> None:
