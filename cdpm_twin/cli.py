@@ -29,7 +29,7 @@ def _thresholds(path: str | None) -> SafetyThresholds:
 
 
 def _trajectory(spec: str):
-    from .model.trajectory import THESIS_TRAJECTORY_NAMES, load_trajectory, thesis_trajectory
+    from .analyses.trajectory import THESIS_TRAJECTORY_NAMES, load_trajectory, thesis_trajectory
     if spec in THESIS_TRAJECTORY_NAMES:
         return thesis_trajectory(spec)
     return load_trajectory(spec)
@@ -42,7 +42,7 @@ def cmd_simulate(args) -> int:
     trajectory = _trajectory(args.trajectory)
     poses = trajectory.poses()
     if np.isnan(poses[:, 6]).any():
-        from .model.redundancy import resolve_trajectory_strokes
+        from .analyses.redundancy import resolve_trajectory_strokes
         poses = resolve_trajectory_strokes(manipulator, poses, thresholds)
     sim = simulate(manipulator, poses, trajectory.name, thresholds)
     out_dir = args.out or os.path.join('out', 'simulate', trajectory.name)

@@ -606,7 +606,7 @@ def trajectory_main(options) -> int:
     exists, then thesis trajectory `name` step by step (stamp (step, code)), then exit."""
     import rclpy
 
-    from cdpm_twin.model.trajectory import thesis_trajectory
+    from cdpm_twin.analyses.trajectory import thesis_trajectory
     from cdpm_twin.nodes.messages import pose_joint_state
     from cdpm_twin.nodes.safety_monitor import STREAM_QOS
     from sensor_msgs.msg import JointState

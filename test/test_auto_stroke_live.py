@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from cdpm_twin.analyses.redundancy import resolve_stroke
+from cdpm_twin.analyses.trajectory import load_trajectory
 from cdpm_twin.model.manipulator import package_share_path, thesis_manipulator
-from cdpm_twin.model.redundancy import resolve_stroke
 from cdpm_twin.model.safety import check_poses, load_thresholds
-from cdpm_twin.model.trajectory import load_trajectory
 from cdpm_twin.nodes.messages import stamp_text
 
 from live_helpers import WARMUP_POSE, Twin

@@ -153,8 +153,8 @@ BAD_COMMANDS = [
 
 
 def expected_commands():
+    from cdpm_twin.analyses.redundancy import resolve_stroke
     from cdpm_twin.model.manipulator import thesis_manipulator
-    from cdpm_twin.model.redundancy import resolve_stroke
     from cdpm_twin.model.safety import load_thresholds
     good_6dof = list(GOOD_6DOF_POSITION) + list(quaternion_to_euler_xyz(
         np.array(GOOD_QUATERNION)))

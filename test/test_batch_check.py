@@ -1,4 +1,4 @@
-"""The across-poses SIMD kernel (cdpm_twin.model.batch_check) against the numpy reference
+"""The across-poses SIMD kernel (cdpm_twin.kernels.batch_check) against the numpy reference
 check_poses (every figure to 1e-12, identical verdict bits) and against the per-pose fast
 kernel; odd batch sizes, the per-pose redo path, bad input.
 
@@ -10,8 +10,9 @@ import itertools
 import numpy as np
 import pytest
 
-from cdpm_twin.model import batch_check, fast_check, tolerances
-from cdpm_twin.model.fast_check import FastChecker
+from cdpm_twin.kernels import batch_check, fast_check
+from cdpm_twin.kernels.fast_check import FastChecker
+from cdpm_twin.model import tolerances
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import SafetyThresholds
 
@@ -155,10 +156,10 @@ def test_tolerance_sanity():
 
 
 def test_generated_jacobi_is_current():
-    from cdpm_twin.tools import gen_batch_kernels
+    from cdpm_twin.kernels import gen_batch_kernels
     with open(gen_batch_kernels.TARGET, encoding='utf-8') as stream:
         assert stream.read() == gen_batch_kernels.source(), \
-            'regenerate: python -m cdpm_twin.tools.gen_batch_kernels'
+            'regenerate: python -m cdpm_twin.kernels.gen_batch_kernels'
 
 
 def test_segment_distance_hard_cases():

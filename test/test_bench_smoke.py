@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from cdpm_twin.tools import bench
+from cdpm_twin.bench import suite as bench
 from domains import domain
 
 # starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
@@ -29,7 +29,7 @@ def _run_bench(tmp_path, *args):
     env['CDPM_TWIN_BENCH_DOMAINS'] = f'{domain(50)}-{domain(59)}'   # of this process's block
     # The timeout only guards against a hang: --quick takes about a minute here (plus the
     # numba compile on a cold cache: minutes for the SIMD kernel).
-    done = subprocess.run([sys.executable, '-m', 'cdpm_twin.tools.bench', '--quick', '--json',
+    done = subprocess.run([sys.executable, '-m', 'cdpm_twin.bench.suite', '--quick', '--json',
                            str(out), *args], cwd=str(tmp_path), env=env, capture_output=True,
                           text=True, timeout=1800)
     assert done.returncode == 0, done.stderr[-3000:]

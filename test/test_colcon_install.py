@@ -156,7 +156,8 @@ def _installed_digest(env, cwd, module):
 
 
 def test_install_shares_the_source_trees_kernel_cache(install):
-    from cdpm_twin.model import fast_check, motion, numba_cache
+    from cdpm_twin.analyses import motion
+    from cdpm_twin.kernels import fast_check, numba_cache
     work, env = install
     for module in (fast_check, motion):
         path, digest = _installed_digest(env, work, module.__name__.rsplit('.', 1)[1])

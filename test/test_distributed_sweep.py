@@ -11,7 +11,7 @@ import pytest
 
 distributed = pytest.importorskip('distributed')
 
-from cdpm_twin.model import workspace as ws                      # noqa: E402
+from cdpm_twin.analyses import workspace as ws                      # noqa: E402
 from cdpm_twin.model.manipulator import thesis_manipulator       # noqa: E402
 from cdpm_twin.model.safety import SafetyThresholds              # noqa: E402
 from cdpm_twin.studies.dask_runner import run_sweeps             # noqa: E402

@@ -1,4 +1,4 @@
-"""The numba fast path (cdpm_twin.model.fast_check) against the numpy reference check_poses:
+"""The numba fast path (cdpm_twin.kernels.fast_check) against the numpy reference check_poses:
 every figure to 1e-12, identical verdict bits."""
 import copy
 
@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 import yaml
 
-from cdpm_twin.model import check_layout, fast_check, statics
-from cdpm_twin.model.fast_check import FastChecker
+from cdpm_twin.analyses.trajectory import thesis_trajectory
+from cdpm_twin.kernels import check_layout, fast_check
+from cdpm_twin.kernels.fast_check import FastChecker
+from cdpm_twin.model import statics
 from cdpm_twin.model.manipulator import (load_manipulator, manipulator_from_dict,
                                          package_share_path, ros_parameters,
                                          thesis_manipulator)
 from cdpm_twin.model.safety import CRITERIA, SafetyThresholds, check_poses
-from cdpm_twin.model.trajectory import thesis_trajectory
 
 TOL = 1e-12
 

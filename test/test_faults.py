@@ -54,7 +54,7 @@ STREAM_S = 120.0
 
 def tunnelling_pose(start):
     """A pose that is safe itself but whose straight-line motion from `start` is not."""
-    from cdpm_twin.model.motion import check_motion   # the motion check (model/motion.py)
+    from cdpm_twin.analyses.motion import check_motion   # the motion check (analyses/motion.py)
     rng = np.random.default_rng(1)
     for _ in range(2000):
         pose = np.array(start, dtype=float)

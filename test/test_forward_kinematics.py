@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
+from cdpm_twin.analyses.workspace import default_bounds
 from cdpm_twin.model import forward_kinematics as fk
 from cdpm_twin.model.kinematics import inverse_kinematics
 from cdpm_twin.model.manipulator import load_manipulator, package_share_path
-from cdpm_twin.model.workspace import default_bounds
 
 MANIPULATOR_FILES = ('thesis_manipulator.yaml', 'rigid_8cable_robot.yaml')
 ROUND_TRIP_POSES = 10_000
@@ -409,7 +409,7 @@ def test_kernel_reports_the_singular_jacobian_as_numpy_does():
 def test_any_array_layout_runs_the_one_compiled_kernel(manip):
     """Read-only, strided, list and int inputs are copied to what the kernel takes, so no
     second signature compiles in the monitor's command thread."""
-    from cdpm_twin.model import fk_kernel
+    from cdpm_twin.kernels import fk_kernel
     pose = a_pose(manip)
     lengths = lengths_of(manip, pose)
     fk.forward_kinematics(manip, lengths, pose[6], pose)

@@ -3,7 +3,7 @@ digest must cover relative to its own package (its currency against the generato
 test_batch_check.py::test_generated_jacobi_is_current)."""
 import os
 
-from cdpm_twin.tools import gen_batch_kernels
+from cdpm_twin.kernels import gen_batch_kernels
 
 
 def test_generated_file_is_marked_as_generated():

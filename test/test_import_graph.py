@@ -18,7 +18,7 @@ KNOWN_CIRCLES = {
     ('cdpm_twin.nodes.node_runner', 'cdpm_twin.nodes.parameters'):
         'node_runner.spin_nodes imports parameters.set_process_arguments, parameters imports '
         'node_runner.StartupError: StartupError into a module of its own',
-    ('cdpm_twin.tools.bench', 'cdpm_twin.tools.bench_distributed'):
+    ('cdpm_twin.bench.suite', 'cdpm_twin.bench.distributed'):
         'bench.main dispatches to bench_distributed.main, bench_distributed imports '
         'bench.machine_info: machine_info into a module of its own',
 }

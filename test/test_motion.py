@@ -1,4 +1,4 @@
-"""Motion checks between commands (cdpm_twin.model.motion): no tunnelling.
+"""Motion checks between commands (cdpm_twin.analyses.motion): no tunnelling.
 
 References are independent of motion.py: the library's own pose figures (`collision`,
 `kinematics`, `statics`, `safety.check_poses`), dense sampling along the step, and
@@ -19,18 +19,18 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from cdpm_twin.model import motion
+from cdpm_twin.analyses import motion
+from cdpm_twin.analyses.motion import (MOTION_CRITERIA, MotionChecker, check_motion,
+                                       first_contact_along_path, first_contact_summary,
+                                       step_rate_bounds)
+from cdpm_twin.analyses.trajectory import thesis_trajectory
 from cdpm_twin.model.collision import capsule_segments, clearances, collision_model
 from cdpm_twin.model.kinematics import (inverse_kinematics, jacobian_conditioning,
                                         jacobian_twist, structure_matrix)
 from cdpm_twin.model.manipulator import thesis_manipulator
-from cdpm_twin.model.motion import (MOTION_CRITERIA, MotionChecker, check_motion,
-                                    first_contact_along_path, first_contact_summary,
-                                    step_rate_bounds)
 from cdpm_twin.model.safety import SafetyThresholds, check_poses
 from cdpm_twin.model.segments import segment_distance_kernel
 from cdpm_twin.model.statics import force_closure
-from cdpm_twin.model.trajectory import thesis_trajectory
 
 TOL = 1e-6
 D_PAIRS = {'cable_1/cable_5', 'cable_4/cable_8'}

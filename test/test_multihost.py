@@ -19,7 +19,7 @@ import time
 
 import pytest
 
-from cdpm_twin.model.trajectory import thesis_trajectory
+from cdpm_twin.analyses.trajectory import thesis_trajectory
 from reliability_helpers import (REPO_ROOT, approved_rows, module_domain, read_log,
                                  spawn_approved_recorder, spawn_kinematics, spawn_monitor,
                                  spawn_trajectory, stop, verify_approved, wait_ready,

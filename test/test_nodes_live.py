@@ -20,7 +20,7 @@ from cdpm_twin.model.collision import collision_model
 from cdpm_twin.model.kinematics import inverse_kinematics
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import check_poses, load_thresholds
-from cdpm_twin.model.trajectory import thesis_trajectory
+from cdpm_twin.analyses.trajectory import thesis_trajectory
 from cdpm_twin.nodes.messages import parse_setpoints, pose_joint_state, stamp_text
 from live_helpers import Twin, params_path, verdict_values, status_values
 from domains import domain

@@ -1,4 +1,4 @@
-"""The source-keyed numba cache (cdpm_twin.model.numba_cache): what its key covers, and the
+"""The source-keyed numba cache (cdpm_twin.kernels.numba_cache): what its key covers, and the
 notice a slow kernel's first compile gives. That a colcon install in another prefix shares the
 source tree's cache is shown in test_colcon_install.py."""
 import os
@@ -7,7 +7,8 @@ import sys
 import textwrap
 import time
 
-from cdpm_twin.model import fast_check, motion, numba_cache
+from cdpm_twin.analyses import motion
+from cdpm_twin.kernels import fast_check, numba_cache
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -74,8 +75,8 @@ def test_the_kernels_dependencies_are_in_their_digest():
                 closure.add(path)
                 todo.extend(numba_cache._imported_files(path))
         seen[module.__name__] = {os.path.basename(p) for p in closure}
-    assert {'statics.py', 'segments.py', 'collision.py'} <= seen['cdpm_twin.model.fast_check']
-    assert 'segments.py' in seen['cdpm_twin.model.motion']
+    assert {'statics.py', 'segments.py', 'collision.py'} <= seen['cdpm_twin.kernels.fast_check']
+    assert 'segments.py' in seen['cdpm_twin.analyses.motion']
 
 
 def test_kernels_are_cached_outside_the_source_tree():
@@ -91,7 +92,7 @@ NOTICE_SCRIPT = '''
 import io, sys
 import numba
 sys.path.insert(0, {folder!r})
-from cdpm_twin.model.numba_cache import compile_notice
+from cdpm_twin.kernels.numba_cache import compile_notice
 import slow_kernel
 stream = io.StringIO()
 with compile_notice(slow_kernel.twice, slow_kernel.__file__, 'the test kernel',

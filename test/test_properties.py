@@ -28,6 +28,7 @@ from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import JointState
 
+from cdpm_twin.analyses.trajectory import thesis_trajectory
 from cdpm_twin.model.collision import collision_model
 from cdpm_twin.model.kinematics import structure_matrix, inverse_kinematics
 from cdpm_twin.model.loads import gravity_wrenches
@@ -35,7 +36,6 @@ from cdpm_twin.model.manipulator import (ManipulatorFileError, manipulator_from_
                                          thesis_manipulator)
 from cdpm_twin.model.pose import POSE_NAMES
 from cdpm_twin.model.safety import CRITERIA, SafetyThresholds, check_poses
-from cdpm_twin.model.trajectory import thesis_trajectory
 from cdpm_twin.nodes.messages import (MalformedCommand, parse_pose_joint_state,
                                       parse_pose_stamped)
 

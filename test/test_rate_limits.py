@@ -1,12 +1,12 @@
-"""The rate limits (cdpm_twin.model.rate_limits) in-process, against figures worked out by
+"""The rate limits (cdpm_twin.analyses.rate_limits) in-process, against figures worked out by
 hand from the manipulator file's limits (thesis manipulator: 2.5 m/s and 20 m/s^2)."""
 import math
 
 import numpy as np
 import pytest
 
+from cdpm_twin.analyses.rate_limits import ApprovedMotion, RateLimits
 from cdpm_twin.model.manipulator import thesis_manipulator
-from cdpm_twin.model.rate_limits import ApprovedMotion, RateLimits
 
 MANIP = thesis_manipulator()
 LIMITS = RateLimits(MANIP)

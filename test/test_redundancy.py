@@ -1,4 +1,4 @@
-"""Automatic stroke (cdpm_twin.model.redundancy): a safe s23 on the 6-DOF descent of thesis
+"""Automatic stroke (cdpm_twin.analyses.redundancy): a safe s23 on the 6-DOF descent of thesis
 trajectory a, collision-free rotation beyond the s23 = 4 limit (trajectories c/d), continuity
 between consecutive commands, and the simulate command on a 6-DOF trajectory file."""
 import dataclasses
@@ -11,10 +11,10 @@ import sys
 import numpy as np
 import pytest
 
-from cdpm_twin.model import redundancy as rd
+from cdpm_twin.analyses import redundancy as rd
+from cdpm_twin.analyses.trajectory import load_trajectory
 from cdpm_twin.model.manipulator import load_manipulator, package_share_path, thesis_manipulator
 from cdpm_twin.model.safety import check_poses, load_thresholds
-from cdpm_twin.model.trajectory import load_trajectory
 
 DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'data')
 STEP = rd.DEFAULT_MAX_STROKE_STEP_M
@@ -176,7 +176,7 @@ def test_compiled_check_gives_the_same_strokes(manip, thresholds, rotation_poses
     """resolve_stroke with the FastChecker (what the kinematics node runs) against the numpy
     check_poses path: the same stroke (1e-12 m), margin and verdict, on the thesis rotation
     (online, step-limited) and on random 6-DOF poses (whole range)."""
-    from cdpm_twin.model.fast_check import FastChecker
+    from cdpm_twin.kernels.fast_check import FastChecker
     checker = FastChecker(manip, thresholds)
     rng = np.random.default_rng(3)
     random6 = np.column_stack([rng.uniform(2, 8, (80, 3)), rng.normal(0, 0.15, (80, 3))])

@@ -25,9 +25,9 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters, \
     SetParametersAtomically
 
+from cdpm_twin.analyses.trajectory import thesis_trajectory
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import check_poses
-from cdpm_twin.model.trajectory import thesis_trajectory
 from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
 from reliability_helpers import (MONITOR_STATUS, REPO_ROOT, LightProbe, approved_rows,
                                  env_for, module_domain, read_log, spawn,

@@ -1,4 +1,4 @@
-"""Workspace analysis (cdpm_twin.model.workspace, `cdpm-twin workspace`): the thesis's two
+"""Workspace analysis (cdpm_twin.analyses.workspace, `cdpm-twin workspace`): the thesis's two
 workspace statements from the module's own numbers, checked against check_poses on either
 side, and the adjustable workspace containing every fixed-stroke one (also by brute force)."""
 import json
@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from cdpm_twin.model import workspace as ws
+from cdpm_twin.analyses import workspace as ws
 from cdpm_twin.model.collision import collision_model
 from cdpm_twin.model.manipulator import load_manipulator, package_share_path, thesis_manipulator
 from cdpm_twin.model.safety import SafetyThresholds, check_poses, load_thresholds

@@ -19,10 +19,10 @@ import dataclasses
 
 import numpy as np
 
+from ..analyses.motion import DEFAULT_TOLERANCE, MotionCheck, MotionChecker
+from ..kernels.fast_check import FastChecker, FastResult
 from .collision import collision_model
-from .fast_check import FastChecker, FastResult
 from .manipulator import Manipulator
-from .motion import DEFAULT_TOLERANCE, MotionCheck, MotionChecker
 from .pose import as_pose_batch
 from .safety import SafetyReport, SafetyThresholds, check_poses
 

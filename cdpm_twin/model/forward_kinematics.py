@@ -39,10 +39,10 @@ import weakref
 
 import numpy as np
 
-from . import fk_kernel
+from ..kernels import fk_kernel
+from ..kernels.numba_cache import compile_notice
 from .kinematics import inverse_kinematics, jacobian_pose
 from .manipulator import Manipulator
-from .numba_cache import compile_notice
 from .pose import POSE_SIZE
 from .tolerances import (GRADIENT_TOLERANCE, INITIAL_DAMPING, MAX_DAMPING, MAX_ITERATIONS,
                          MIN_DAMPING, RESIDUAL_TOLERANCE_M, SINGULAR_SIGMA_MIN, STEP_RCOND,

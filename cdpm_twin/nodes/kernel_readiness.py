@@ -14,7 +14,7 @@ import threading
 import time
 from typing import Callable, Iterable
 
-from ..model.numba_cache import cache_is_warm
+from ..kernels.numba_cache import cache_is_warm
 
 PROGRESS_PERIOD_S = 10.0
 # what a cold compile of the nodes' kernels takes on the 2-core reference machine (benchmark

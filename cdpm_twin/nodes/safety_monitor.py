@@ -66,13 +66,15 @@ from rclpy.qos import qos_profile_system_default
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from ..model import fast_check, fk_kernel, forward_kinematics, motion
+from ..analyses import motion
+from ..kernels import fast_check, fk_kernel
+from ..model import forward_kinematics
 from ..model.collision import collision_model
 from ..model.command_check import CommandChecker, CommandVerdict
-from ..model.measured_state import MeasuredState
+from ..analyses.measured_state import MeasuredState
 from ..model.pose import POSE_NAMES
 from ..model.robot_description import urdf_description
-from ..model.rate_limits import ApprovedMotion, RateLimits
+from ..analyses.rate_limits import ApprovedMotion, RateLimits
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription

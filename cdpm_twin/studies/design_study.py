@@ -38,10 +38,10 @@ import os
 import numpy as np
 import yaml
 
+from ..analyses.workspace import box_grid, default_bounds, parse_orientation
 from ..model.manipulator import (SCHEMA_KEYS, Manipulator, manipulator_from_dict,
                                  package_share_path, ros_parameters)
 from ..model.safety import SafetyThresholds
-from ..model.workspace import box_grid, default_bounds, parse_orientation
 from .orientation_sets import parse_orientation_set
 from .sweep_chunks import MAX_STROKES, SweepSpec
 

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from ..model.workspace import _arithmetic
+from ..analyses.workspace import _arithmetic
 
 
 def _axis(maximum: float, count: int) -> np.ndarray:

@@ -30,12 +30,12 @@ import uuid
 
 import numpy as np
 
-from ..model.fast_check import (BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_LIMIT,
-                                BIT_WRENCH, O_BITS, FastChecker)
+from ..analyses.redundancy import _CompiledFigures, stroke_margins
+from ..analyses.workspace import WORKSPACE_CRITERIA, Grid, WorkspaceSweep
+from ..kernels.fast_check import (BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_LIMIT,
+                                  BIT_WRENCH, O_BITS, FastChecker)
 from ..model.manipulator import Manipulator
-from ..model.redundancy import _CompiledFigures, stroke_margins
 from ..model.safety import SafetyThresholds
-from ..model.workspace import WORKSPACE_CRITERIA, Grid, WorkspaceSweep
 
 # verdict bits (fast_check.BIT_*) whose absence makes each criterion pass
 CRITERION_BITS = {

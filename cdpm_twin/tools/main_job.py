@@ -32,8 +32,8 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 import numpy as np  # noqa: E402
 
+from ..analyses.trajectory import THESIS_TRAJECTORY_NAMES  # noqa: E402
 from ..model.manipulator import package_share_path  # noqa: E402
-from ..model.trajectory import THESIS_TRAJECTORY_NAMES  # noqa: E402
 
 STAMP_KEY = 'stamp'   # the verdict's KeyValue with the command stamp 'sec.nanosec'
 # /diagnostics statuses are named '<fully qualified node name>: <status>' (msg_docs/topics.md);
@@ -483,10 +483,10 @@ def main(argv=None) -> int:
     from rclpy.executors import SingleThreadedExecutor
 
     from ..nodes.bringup import start_node, stop_nodes
-    from ..tools.simulate import simulate, write_outputs
+    from .simulate import simulate, write_outputs
     from ..model.manipulator import thesis_manipulator
     from ..model.safety import load_thresholds
-    from ..model.trajectory import thesis_trajectory
+    from ..analyses.trajectory import thesis_trajectory
 
     if os.path.exists(args.out):
         shutil.rmtree(args.out)

@@ -138,7 +138,7 @@ def write_outputs(sim: Simulation, out_dir: str, plots: bool = True,
     os.makedirs(out_dir, exist_ok=True)
     summary = sim.summary()
     # the exact first contact along the path, between poses too (motion check, to 1e-6)
-    from ..model.motion import first_contact_summary
+    from ..analyses.motion import first_contact_summary
     summary['first_contact'] = first_contact_summary(sim.report.manipulator, sim.poses,
                                                      sim.report.thresholds)
     files = {'steps_csv': os.path.join(out_dir, 'steps.csv'),

@@ -19,9 +19,9 @@ import time
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
+from ..analyses.trajectory import THESIS_TRAJECTORY_NAMES, thesis_trajectory  # noqa: E402
 from ..model.manipulator import package_share_path  # noqa: E402
 from ..model.pose import POSE_NAMES  # noqa: E402
-from ..model.trajectory import THESIS_TRAJECTORY_NAMES, thesis_trajectory  # noqa: E402
 
 STAMP_ORIGIN_S = 1_600_000_000     # 2020-09-13, the year of the thesis; any fixed value works
 COMMAND_PERIOD_NS = 10_000_000     # 100 Hz

@@ -4,7 +4,7 @@
 
 The set-up scripts run it once per machine (and per change of the model's sources): then
 every node, test and tool of any clone or install of the same code loads the kernels from the
-cache in about a second (`cdpm_twin.model.numba_cache`). Cold, the nodes' kernels take about
+cache in about a second (`cdpm_twin.kernels.numba_cache`). Cold, the nodes' kernels take about
 30 s on 2 cores: the per-pose check with the forward kinematics and the motion check compile
 in two processes at once (67 s one after the other). --simd also compiles the optional SIMD
 batch kernel (minutes; otherwise compiled on its first use, with a notice), --threads the
@@ -29,21 +29,22 @@ def _compile_part(part: str) -> None:
     checker = CommandChecker(thesis_manipulator())
     pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
     if part == 'pose_and_fk':
+        from ..kernels.fast_check import FastChecker
         from ..model import forward_kinematics
-        from ..model.fast_check import FastChecker
         fast = FastChecker(checker.manipulator)
         fast.check(pose)
         fast.actuator_rates(pose, np.zeros(7))     # the kinematics node's rates
         forward_kinematics.warm_up()
     else:
-        from ..model.motion import MotionChecker
+        from ..analyses.motion import MotionChecker
         MotionChecker(checker.manipulator, checker.thresholds, start_pose=pose).check(
             pose + 1e-4)
 
 
 def _kernels_cached() -> bool:
     """Every kernel module of the nodes has a cache index for its present sources."""
-    from ..model import fast_check, fk_kernel, motion, numba_cache
+    from ..analyses import motion
+    from ..kernels import fast_check, fk_kernel, numba_cache
     return all(numba_cache.cache_is_warm(module.__file__)
                for module in (fast_check, motion, fk_kernel))
 
@@ -71,10 +72,10 @@ def main(argv=None) -> int:
     if options.part:
         _compile_part(options.part)
         return 0
+    from ..kernels.fast_check import warm_up
+    from ..kernels.numba_cache import cache_root
     from ..model.command_check import CommandChecker
-    from ..model.fast_check import warm_up
     from ..model.manipulator import thesis_manipulator
-    from ..model.numba_cache import cache_root
     start = time.perf_counter()
     if (os.cpu_count() or 1) >= 2 and not _kernels_cached():
         _compile_in_parallel(PARTS)

@@ -2,7 +2,7 @@
 
 Sweeps a grid of positions of O2 (m, world frame CS1) at one or more orientations, at every
 stroke of a grid over [stroke_min, stroke_max], evaluates each safety criterion separately
-and together (`cdpm_twin.model.workspace`), and states from its own numbers:
+and together (`cdpm_twin.analyses.workspace`), and states from its own numbers:
 
 1. below the plane of the lowest frame points (z = 4 m for the thesis manipulator): how far
    down a vertical line through the frame's centre (x = y = 5 m) each fixed stroke and the
@@ -39,9 +39,9 @@ import time
 
 import numpy as np
 
+from ..analyses import workspace as ws
 from ..model.manipulator import load_manipulator, package_share_path
 from ..model.safety import load_thresholds
-from ..model import workspace as ws
 from ..studies import dask_runner
 from ..studies.orientation_sets import parse_orientation_set
 from ..studies.sweep_chunks import DEFAULT_CHUNK_POSES, SweepSpec

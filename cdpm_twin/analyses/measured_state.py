@@ -20,10 +20,11 @@ import dataclasses
 
 import numpy as np
 
-from .fast_check import FastChecker, FastResult
-from .forward_kinematics import STATUS_CONVERGED, ForwardKinematicsResult, forward_kinematics
-from .manipulator import Manipulator
-from .tolerances import REST_SPEED_MPS
+from ..kernels.fast_check import FastChecker, FastResult
+from ..model.forward_kinematics import (STATUS_CONVERGED, ForwardKinematicsResult,
+                                        forward_kinematics)
+from ..model.manipulator import Manipulator
+from ..model.tolerances import REST_SPEED_MPS
 
 
 @dataclasses.dataclass(frozen=True)

@@ -23,7 +23,7 @@ import os
 import numpy as np
 import yaml
 
-from .pose import POSE_NAMES, as_batch
+from ..model.pose import POSE_NAMES, as_batch
 
 THESIS_TRAJECTORY_NAMES = ('a', 'b', 'c', 'd')
 

@@ -1,6 +1,6 @@
 """`cdpm-twin bench [--quick] [--json FILE] [--repeat N] [--rows 1,2,...]`: the benchmarks.
 (`cdpm-twin bench distributed ...`: the workspace sweep serial against Dask workers,
-tools/bench_distributed.py.)
+bench/distributed.py.)
 
 Every figure is measured in the same run as its baseline (interleaved repetitions, medians),
 and the JSON records the machine (CPU model, cores, load, versions, OPENBLAS_CORETYPE).
@@ -16,13 +16,13 @@ across runs. Rows:
    (`check_rows(kernel='per_pose')`), the fast single-pose check in a Python loop and the
    numpy batched check_poses; plus the cost of each stage of the SIMD kernel (ns and
    cycles per pose) and the price of a vectorised square root and division on this machine
-   (tools/bench_arithmetic.py), which bound it. Goal >= 1,000,000 poses/s.
+   (bench/arithmetic.py), which bound it. Goal >= 1,000,000 poses/s.
 3. motion check of one 1 kHz step (no tunnelling): `motion.MotionChecker.check` along a
    1 kHz command stream, against the end-pose-only check. Goal <= 100 us and <= 5x.
 4. end to end over DDS, 1 kHz, reliable QoS: command published -> approved setpoint received
    by a separate subscriber process; p50 / p99 / max latency and lost messages, for the twin
    (kinematics_node -> safety_monitor) and a bare relay chain with the same hops
-   (cdpm_twin.tools.bench_relay); plus one hop with SingleThreadedExecutor vs
+   (cdpm_twin.bench.relay); plus one hop with SingleThreadedExecutor vs
    EventsExecutor, and what one publish of an approved setpoint costs back to back and 1 ms
    apart (`publish_cost`). Goals p99 <= 2 ms, 0 lost, twin p99 <= 1.25x bare. Nobody subscribes
    to the twin's lazy outputs (candidate_setpoints, clearances) there, as in the bare chain;
@@ -238,7 +238,7 @@ def straightforward_check(manipulator, pose, thresholds):
 
 
 def row1(ctx) -> dict:
-    from ..model.fast_check import check_one
+    from ..kernels.fast_check import check_one
     from ..model.safety import check_poses
     manip, thr, checker, s = ctx['manipulator'], ctx['thresholds'], ctx['checker'], ctx['s']
     poses = list(random_poses(64, seed=11)) + [SAFE_POSE]
@@ -399,7 +399,7 @@ def _stage_costs(checker, poses, repeat: int) -> dict:
     """ns per pose of each stage of the SIMD kernel (batch_check.check_rows_simd stopped
     after stage k, minus stopped after k - 1; thread CPU time, best of `repeat`), and the
     cycles per pose at the nominal clock."""
-    from ..model import batch_check as bc
+    from ..kernels import batch_check as bc
     rows = np.empty((len(poses), checker.width))
     redo = np.zeros(len(poses), dtype=np.uint8)
     args = (poses, checker._geo, checker._segs, checker._pairs, checker._rsum, rows, redo,
@@ -491,7 +491,7 @@ def row2(ctx) -> dict:
         }, s.repeat)
         stages = (_stage_costs(checker, poses[:min(len(poses), 20_000)], s.repeat)
                   if use_simd else None)
-        from .bench_arithmetic import arithmetic_costs
+        from .arithmetic import arithmetic_costs
         arithmetic = arithmetic_costs(s.arithmetic_passes)
     import numba
     threads = numba.config.NUMBA_NUM_THREADS
@@ -562,12 +562,12 @@ def motion_path(steps: int, rate_hz: float = 1000.0) -> np.ndarray:
 
 def row3(ctx) -> dict:
     try:
-        motion = importlib.import_module('cdpm_twin.model.motion')
+        motion = importlib.import_module('cdpm_twin.analyses.motion')
     except ImportError as error:
-        return {'not_available': f'cdpm_twin.model.motion not available yet ({error})'}
+        return {'not_available': f'cdpm_twin.analyses.motion not available yet ({error})'}
     motion_checker = getattr(motion, 'MotionChecker', None)
     if motion_checker is None:
-        return {'not_available': 'cdpm_twin.model.motion has no MotionChecker yet '
+        return {'not_available': 'cdpm_twin.analyses.motion has no MotionChecker yet '
                                  '(hook: MotionChecker(manipulator, thresholds, '
                                  'start_pose=...).check(end_pose))'}
     from ..model.safety import check_poses
@@ -624,14 +624,14 @@ def row3(ctx) -> dict:
 
 
 def row6(ctx) -> dict:
-    from ..model.fast_check import O_BITS
+    from ..kernels.fast_check import O_BITS
     try:
-        workspace = importlib.import_module('cdpm_twin.model.workspace')
+        workspace = importlib.import_module('cdpm_twin.analyses.workspace')
         sweep, box_grid = workspace.sweep_workspace, workspace.box_grid
         default_bounds = workspace.default_bounds
     except (ImportError, AttributeError) as error:
         sweep = None
-        reason = f'cdpm_twin.model.workspace not usable ({error})'
+        reason = f'cdpm_twin.analyses.workspace not usable ({error})'
     manip, thr, checker, s = ctx['manipulator'], ctx['thresholds'], ctx['checker'], ctx['s']
     if sweep is not None:
         grid = box_grid(default_bounds(manip), s.workspace_resolution_m)
@@ -780,7 +780,7 @@ class LatencyScenario:
     nodes/twin_container). Latency = receive wall clock in
     the sink - the command's header.stamp (the source's wall clock at publish)."""
 
-    RELAY = ['-m', 'cdpm_twin.tools.bench_relay']
+    RELAY = ['-m', 'cdpm_twin.bench.relay']
 
     def __init__(self, kind: str, seconds: float, executor: str = 'events',
                  rate_hz: float = 1000.0):
@@ -982,11 +982,11 @@ def publish_cost(calls: int) -> dict:
         with tempfile.TemporaryDirectory(prefix='cdpm_bench_publish_') as workdir:
             procs = Processes(workdir, _domain())
             result = os.path.join(workdir, 'cost.json')
-            args = ['-m', 'cdpm_twin.tools.bench_relay', 'publish-cost', '--calls', str(calls),
+            args = ['-m', 'cdpm_twin.bench.relay', 'publish-cost', '--calls', str(calls),
                     '--out', result]
             try:
                 if case == 'remote_subscriber':
-                    sink = procs.start('sink', ['-m', 'cdpm_twin.tools.bench_relay', 'sink',
+                    sink = procs.start('sink', ['-m', 'cdpm_twin.bench.relay', 'sink',
                                                 '--out', os.path.join(workdir, 'sink.json')])
                     _wait_line(sink, 'ready', 30.0)
                     args.append('--wait-subscriber')
@@ -1133,7 +1133,7 @@ def row5(ctx) -> dict:
     s = ctx['s']
     if not os.path.exists(os.path.join(PACKAGE_ROOT, 'cdpm_twin', 'nodes', 'recorder.py')):
         return {'not_available': 'cdpm_twin/nodes/recorder.py not written yet'}
-    relay = ['-m', 'cdpm_twin.tools.bench_relay']
+    relay = ['-m', 'cdpm_twin.bench.relay']
     with tempfile.TemporaryDirectory(prefix='cdpm_bench_recorder_') as workdir:
         procs = Processes(workdir, _domain())
         bag = os.path.join(workdir, 'bag')
@@ -1243,7 +1243,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(quick: bool = False, repeat: int | None = None, rows=ROWS, simd: bool = True) -> dict:
-    from ..model.fast_check import FastChecker, warm_up
+    from ..kernels.fast_check import FastChecker, warm_up
     from ..model.manipulator import package_share_path, thesis_manipulator
     from ..model.safety import load_thresholds
     began = time.perf_counter()
@@ -1296,7 +1296,7 @@ def _jsonable(value):
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ['distributed']:     # `cdpm-twin bench distributed`: the Dask sweep
-        from .bench_distributed import main as distributed_main
+        from .distributed import main as distributed_main
         return distributed_main(argv[1:])
     args = build_parser().parse_args(argv)
     rows = [r.strip() for r in args.rows.split(',') if r.strip()]

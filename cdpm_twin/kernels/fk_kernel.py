@@ -19,7 +19,7 @@ import math
 import numba
 import numpy as np
 
-from .tolerances import FK_JACOBI_MAX_SWEEPS, FLOAT64_EPS, FLOAT64_TINY
+from ..model.tolerances import FK_JACOBI_MAX_SWEEPS, FLOAT64_EPS, FLOAT64_TINY
 
 _JIT = dict(cache=True, fastmath=False, error_model='numpy', nogil=True)
 

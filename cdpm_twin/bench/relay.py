@@ -1,10 +1,10 @@
-"""The rclpy processes of the DDS rows of `cdpm-twin bench` (started by cdpm_twin.tools.bench).
+"""The rclpy processes of the DDS rows of `cdpm-twin bench` (started by cdpm_twin.bench.suite).
 
-    python -m cdpm_twin.tools.bench_relay source --topic T --rate 1000 --duration 5 --out F
-    python -m cdpm_twin.tools.bench_relay relay  --sub A [A2 ...] --pub B [B2 ...]
+    python -m cdpm_twin.bench.relay source --topic T --rate 1000 --duration 5 --out F
+    python -m cdpm_twin.bench.relay relay  --sub A [A2 ...] --pub B [B2 ...]
                                                   [--executor events|single]
-    python -m cdpm_twin.tools.bench_relay sink   --topic T --out F [--executor events|single]
-    python -m cdpm_twin.tools.bench_relay topics --rate 1000 --duration 5 --out F
+    python -m cdpm_twin.bench.relay sink   --topic T --out F [--executor events|single]
+    python -m cdpm_twin.bench.relay topics --rate 1000 --duration 5 --out F
 
 source: publishes sensor_msgs/JointState 7-DOF pose commands (names x y z phi_x phi_y phi_z
     s23, frame 'world', header.stamp = the wall-clock send time, a safe pose of the thesis
@@ -336,7 +336,7 @@ def run_publish_cost(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog='python -m cdpm_twin.tools.bench_relay',
+    parser = argparse.ArgumentParser(prog='python -m cdpm_twin.bench.relay',
                                      description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest='mode', required=True)

@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from .manipulator import Manipulator
+from ..model.manipulator import Manipulator
 
 CRITERION = 'rate_limit'
 

@@ -42,9 +42,9 @@ import math
 
 import numpy as np
 
-from .manipulator import Manipulator
-from .safety import SafetyReport, SafetyThresholds, check_poses
-from .tolerances import GRID_ROUNDING, STEP_FLOOR_M, STEP_SLACK_M
+from ..model.manipulator import Manipulator
+from ..model.safety import SafetyReport, SafetyThresholds, check_poses
+from ..model.tolerances import GRID_ROUNDING, STEP_FLOOR_M, STEP_SLACK_M
 
 # Default limit on how far s23 may move between two consecutive commands (m). The thesis's
 # trajectory a moves s23 by 0.02 m a step; 0.05 m leaves room to follow faster changes.

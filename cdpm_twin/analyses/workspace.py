@@ -39,10 +39,10 @@ from typing import Callable
 
 import numpy as np
 
-from .manipulator import Manipulator
+from ..model.manipulator import Manipulator
+from ..model.safety import SafetyReport, SafetyThresholds, check_poses
+from ..model.tolerances import BOUNDARY_TOLERANCE, GRID_ROUNDING
 from .redundancy import MarginScales, stroke_margins
-from .safety import SafetyReport, SafetyThresholds, check_poses
-from .tolerances import BOUNDARY_TOLERANCE, GRID_ROUNDING
 
 WORKSPACE_CRITERIA = ('within_limits', 'collision_free', 'jacobian_regular', 'force_closed',
                       'wrench_feasible', 'collision_free_force_closed', 'safe')

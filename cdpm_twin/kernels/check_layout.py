@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .safety import CRITERIA
+from ..model.safety import CRITERIA
 
 # Layout of one result row (float64). Flags are 0.0 / 1.0.
 M_CABLES = 8

@@ -131,17 +131,17 @@ import math
 import numba
 import numpy as np
 
-from .collision import collision_model
-from .kinematics import (inverse_kinematics, jacobian_conditioning, jacobian_twist,
-                         structure_matrix)
-from .manipulator import Manipulator
-from .pose import as_pose_batch, euler_rate_matrix, rotation_matrix
-from .safety import SafetyReport, SafetyThresholds, check_poses
-from .segments import segment_distance, segment_distance_kernel
-from .statics import force_closure
-from .tolerances import (BRACKET_ROUNDING, MARGIN_NOISE, RANK_TOLERANCE, REFINE_FRACTION,
-                         REFINE_MIN_STEP, ZERO_ROW_TOLERANCE)
-from .tolerances import MOTION_TOLERANCE as DEFAULT_TOLERANCE
+from ..model.collision import collision_model
+from ..model.kinematics import (inverse_kinematics, jacobian_conditioning, jacobian_twist,
+                                structure_matrix)
+from ..model.manipulator import Manipulator
+from ..model.pose import as_pose_batch, euler_rate_matrix, rotation_matrix
+from ..model.safety import SafetyReport, SafetyThresholds, check_poses
+from ..model.segments import segment_distance, segment_distance_kernel
+from ..model.statics import force_closure
+from ..model.tolerances import (BRACKET_ROUNDING, MARGIN_NOISE, RANK_TOLERANCE, REFINE_FRACTION,
+                                REFINE_MIN_STEP, ZERO_ROW_TOLERANCE)
+from ..model.tolerances import MOTION_TOLERANCE as DEFAULT_TOLERANCE
 
 __all__ = [
     'MotionCheck',

@@ -23,12 +23,12 @@ import time
 
 import numpy as np
 
-from ..model import workspace as ws
+from ..analyses import workspace as ws
 from ..model.manipulator import thesis_manipulator
 from ..model.safety import SafetyThresholds
 from ..studies import dask_runner
 from ..studies.sweep_chunks import DEFAULT_CHUNK_POSES, SweepSpec, run_serial
-from .bench import machine_info
+from .suite import machine_info
 
 FIELDS = ('all_orientation_bits', 'orientations_passing', 'pose_counts', 'stroke_bits')
 

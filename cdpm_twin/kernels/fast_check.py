@@ -63,6 +63,14 @@ import math
 import numba
 import numpy as np
 
+from ..model.collision import collision_model
+from ..model.manipulator import Manipulator
+from ..model.pose import as_pose_batch
+from ..model.safety import CRITERIA, SafetyThresholds
+from ..model.tolerances import (BOUND_SLACK, CONSTRAINT_TOLERANCE, DEGENERATE_AREA_TOLERANCE,
+                                GRAM_SHIFT_SLACK, JACOBI_MAX_SWEEPS, JACOBI_TOLERANCE2,
+                                MARGIN_NOISE, PARALLEL_TOLERANCE, RANK_TOLERANCE,
+                                ZERO_ROW_TOLERANCE)
 from .check_layout import (BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_LIMIT, BIT_WRENCH,
                            G_AXIS, G_COLUMN, G_COM2, G_COM3, G_EXT, G_FRAME, G_GRAV, G_LMAX,
                            G_LMIN, G_LOCAL, G_MASS2, G_MASS3, G_SIZE, G_SMAX, G_SMIN, G_THR_CLEAR,
@@ -70,14 +78,7 @@ from .check_layout import (BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_L
                            ORDER_6, ORDER_7, O_BITS, O_CLEAR, O_COND, O_FALLBACK, O_FEASIBLE,
                            O_LENGTH_OK, O_MARGIN, O_MIN_CLEAR, O_Q, O_RANK, O_SIGMA, O_STROKE_OK,
                            O_TAU, O_ZETA, PAIR_A, PAIR_B, ROW_FIELDS)
-from .collision import collision_model
-from .manipulator import Manipulator
 from .numba_cache import compile_notice
-from .pose import as_pose_batch
-from .safety import CRITERIA, SafetyThresholds
-from .tolerances import (BOUND_SLACK, CONSTRAINT_TOLERANCE, DEGENERATE_AREA_TOLERANCE,
-                         GRAM_SHIFT_SLACK, JACOBI_MAX_SWEEPS, JACOBI_TOLERANCE2, MARGIN_NOISE,
-                         PARALLEL_TOLERANCE, RANK_TOLERANCE, ZERO_ROW_TOLERANCE)
 
 __all__ = ['FastChecker', 'FastResult', 'ROW_FIELDS', 'rates_one', 'warm_up']
 
@@ -1242,7 +1243,7 @@ class FastChecker:
 
     def _reference_tensions(self, poses: np.ndarray, rows: np.ndarray) -> None:
         """rank(A) < 6: tensions, zeta_9 and feasibility from check_poses (NNLS fallback)."""
-        from .safety import check_poses
+        from ..model.safety import check_poses
         report = check_poses(self.manipulator, poses, self.thresholds,
                              None if self.external_wrench is None else
                              np.broadcast_to(self.external_wrench, (len(poses), 6)))
@@ -1259,7 +1260,7 @@ def warm_up(manipulator: Manipulator | None = None, parallel: bool = False,
     """Compile (or load from the cache) the per-pose kernels (with parallel, also their
     threaded batch variants; with simd, the SIMD batch kernel); returns the seconds it took."""
     import time
-    from .manipulator import thesis_manipulator
+    from ..model.manipulator import thesis_manipulator
     start = time.perf_counter()
     checker = FastChecker(manipulator or thesis_manipulator())
     pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
