@@ -19,8 +19,8 @@ KNOWN_CIRCLES = {
         'node_runner.spin_nodes imports parameters.set_process_arguments, parameters imports '
         'node_runner.StartupError: StartupError into a module of its own',
     ('cdpm_twin.bench.suite', 'cdpm_twin.bench.distributed'):
-        'bench.main dispatches to bench_distributed.main, bench_distributed imports '
-        'bench.machine_info: machine_info into a module of its own',
+        'suite.main dispatches to distributed.main (`cdpm-twin bench distributed`), distributed '
+        'imports suite.machine_info: machine_info into a module of its own',
 }
 
 

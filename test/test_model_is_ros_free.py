@@ -1,18 +1,22 @@
-"""The model knows nothing of ROS: importing every module under cdpm_twin/model (and the
-offline tools) in a fresh interpreter must not load rclpy."""
+"""The model knows nothing of ROS: importing every module under cdpm_twin/model, the kernels
+and the analyses on them (cdpm_twin/kernels, cdpm_twin/analyses) in a fresh interpreter must
+not load rclpy."""
 import os
 import pkgutil
 import subprocess
 import sys
 
+import cdpm_twin.analyses
+import cdpm_twin.kernels
 import cdpm_twin.model
 
-MODEL_DIR = os.path.dirname(cdpm_twin.model.__file__)
+ROS_FREE_PACKAGES = (cdpm_twin.model, cdpm_twin.kernels, cdpm_twin.analyses)
 
 
 def test_no_model_module_imports_rclpy():
-    modules = [f'cdpm_twin.model.{m.name}' for m in pkgutil.iter_modules([MODEL_DIR])]
-    assert len(modules) >= 8
+    modules = [f'{package.__name__}.{m.name}' for package in ROS_FREE_PACKAGES
+               for m in pkgutil.iter_modules([os.path.dirname(package.__file__)])]
+    assert len(modules) >= 24
     code = ('import importlib, sys\n'
             f'for name in {modules!r}:\n'
             '    importlib.import_module(name)\n'
@@ -24,7 +28,8 @@ def test_no_model_module_imports_rclpy():
 
 
 def test_no_model_source_mentions_rclpy():
-    for root, _dirs, files in os.walk(MODEL_DIR):
+    for root, _dirs, files in (walked for package in ROS_FREE_PACKAGES
+                               for walked in os.walk(os.path.dirname(package.__file__))):
         for name in files:
             if name.endswith('.py'):
                 with open(os.path.join(root, name), encoding='utf-8') as stream:
