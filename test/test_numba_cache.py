@@ -1,4 +1,4 @@
-"""The source-keyed numba cache (cdpm_twin.model.numba_cache): what its key covers, and the
+"""The source-keyed numba cache (cdpm_twin.kernels.numba_cache): what its key covers, and the
 notice a slow kernel's first compile gives. That a colcon install in another prefix shares the
 source tree's cache is shown in test_colcon_install.py."""
 import os
@@ -7,7 +7,8 @@ import sys
 import textwrap
 import time
 
-from cdpm_twin.model import fast_check, motion, numba_cache
+from cdpm_twin.analyses import motion
+from cdpm_twin.kernels import fast_check, numba_cache
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -38,6 +39,30 @@ def test_digest_covers_the_modules_relative_imports_and_nothing_else(tmp_path):
     assert numba_cache.source_digest(kernel) not in (first, second)
 
 
+def test_digest_follows_imports_into_sibling_packages(tmp_path):
+    """A kernel in one subpackage that imports the reference's modules from another
+    (`from ..model.x import`, `from ..model import y`): an edit of those is a new digest, also
+    within one process (the memo watches every file of the digest)."""
+    for package in ('kernels', 'model'):
+        (tmp_path / package).mkdir()
+        _write(tmp_path / package / '__init__.py', '')
+    _write(tmp_path / 'model' / 'tolerances.py', 'TOL = 1e-9\n')
+    _write(tmp_path / 'model' / 'statics.py', 'X = 1\n')
+    _write(tmp_path / 'kernels' / 'kernel.py', '''
+        from ..model.tolerances import TOL
+        from ..model import statics  # noqa
+        ''')
+    kernel = str(tmp_path / 'kernels' / 'kernel.py')
+    seen = {os.path.relpath(p, tmp_path) for p in numba_cache._imported_files(kernel)}
+    assert {os.path.join('model', 'tolerances.py'), os.path.join('model', 'statics.py')} <= seen
+    first = numba_cache.source_digest(kernel)
+    _write(tmp_path / 'model' / 'tolerances.py', 'TOL = 1e-10\n')
+    second = numba_cache.source_digest(kernel)
+    assert second != first
+    _write(tmp_path / 'model' / 'statics.py', 'X = 2\n')
+    assert numba_cache.source_digest(kernel) not in (first, second)
+
+
 def test_the_kernels_dependencies_are_in_their_digest():
     """fast_check inlines segments' arithmetic and freezes statics' tolerances; motion inlines
     segments' kernel: an edit of any of them must give a new cache."""
@@ -50,8 +75,8 @@ def test_the_kernels_dependencies_are_in_their_digest():
                 closure.add(path)
                 todo.extend(numba_cache._imported_files(path))
         seen[module.__name__] = {os.path.basename(p) for p in closure}
-    assert {'statics.py', 'segments.py', 'collision.py'} <= seen['cdpm_twin.model.fast_check']
-    assert 'segments.py' in seen['cdpm_twin.model.motion']
+    assert {'statics.py', 'segments.py', 'collision.py'} <= seen['cdpm_twin.kernels.fast_check']
+    assert 'segments.py' in seen['cdpm_twin.analyses.motion']
 
 
 def test_kernels_are_cached_outside_the_source_tree():
@@ -67,7 +92,7 @@ NOTICE_SCRIPT = '''
 import io, sys
 import numba
 sys.path.insert(0, {folder!r})
-from cdpm_twin.model.numba_cache import compile_notice
+from cdpm_twin.kernels.numba_cache import compile_notice
 import slow_kernel
 stream = io.StringIO()
 with compile_notice(slow_kernel.twice, slow_kernel.__file__, 'the test kernel',
