@@ -19,7 +19,7 @@ from cdpm_twin.gate.state_file import (STATE_FORMAT, StateFile, StateFileError,
 from cdpm_twin.gate.recent_set import RecentSet
 from cdpm_twin.gate.status import (ERROR, OK, check_statuses, measured_verdict,
                                    start_pose_status)
-from cdpm_twin.model.command_check import CommandChecker
+from cdpm_twin.gate.command_check import CommandChecker
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import SafetyThresholds, check_poses
 

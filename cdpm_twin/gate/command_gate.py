@@ -30,10 +30,10 @@ import math
 import numpy as np
 
 from ..model.collision import collision_model
-from ..model.command_check import CommandChecker
+from .command_check import CommandChecker
 from ..model.manipulator import Manipulator
-from ..model.measured_state import MeasuredSample, MeasuredState
-from ..model.rate_limits import ApprovedMotion, RateLimits
+from ..analyses.measured_state import MeasuredSample, MeasuredState
+from ..analyses.rate_limits import ApprovedMotion, RateLimits
 from ..model.safety import SafetyThresholds
 from .state_file import StateFile, StateFileError, StateWriteError
 from .decision import GateDecision, PoseFigures

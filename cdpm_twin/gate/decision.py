@@ -7,7 +7,7 @@ import functools
 
 import numpy as np
 
-from ..model.command_check import CommandVerdict
+from .command_check import CommandVerdict
 
 
 class PoseFigures:

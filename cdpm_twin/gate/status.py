@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 from .decision import GateDecision
 
 if TYPE_CHECKING:     # annotations only
-    from ..model.measured_state import MeasuredSample
+    from ..analyses.measured_state import MeasuredSample
     from ..model.safety import SafetyThresholds
 
 OK, WARN, ERROR = 0, 1, 2       # the levels of diagnostic_msgs/DiagnosticStatus

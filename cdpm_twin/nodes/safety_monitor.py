@@ -47,7 +47,9 @@ from ..gate.state_file import StateFile, default_state_file
 from ..gate.recent_set import RecentSet
 from ..gate.status import (check_signature, check_statuses, latency_status, measured_status,
                            measured_verdict, start_pose_status)
-from ..model import fast_check, fk_kernel, forward_kinematics, motion
+from ..analyses import motion
+from ..kernels import fast_check, fk_kernel
+from ..model import forward_kinematics
 from ..model.collision import collision_model
 from ..model.pose import POSE_NAMES
 from ..model.robot_description import urdf_description

@@ -24,7 +24,7 @@ PARTS = ('pose_and_fk', 'motion')
 def _compile_part(part: str) -> None:
     import numpy as np
 
-    from ..model.command_check import CommandChecker
+    from ..gate.command_check import CommandChecker
     from ..model.manipulator import thesis_manipulator
     checker = CommandChecker(thesis_manipulator())
     pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
@@ -72,9 +72,9 @@ def main(argv=None) -> int:
     if options.part:
         _compile_part(options.part)
         return 0
+    from ..gate.command_check import CommandChecker
     from ..kernels.fast_check import warm_up
     from ..kernels.numba_cache import cache_root
-    from ..model.command_check import CommandChecker
     from ..model.manipulator import thesis_manipulator
     start = time.perf_counter()
     if (os.cpu_count() or 1) >= 2 and not _kernels_cached():

@@ -21,10 +21,10 @@ import numpy as np
 
 from ..analyses.motion import DEFAULT_TOLERANCE, MotionCheck, MotionChecker
 from ..kernels.fast_check import FastChecker, FastResult
-from .collision import collision_model
-from .manipulator import Manipulator
-from .pose import as_pose_batch
-from .safety import SafetyReport, SafetyThresholds, check_poses
+from ..model.collision import collision_model
+from ..model.manipulator import Manipulator
+from ..model.pose import as_pose_batch
+from ..model.safety import SafetyReport, SafetyThresholds, check_poses
 
 
 @dataclasses.dataclass(eq=False)
