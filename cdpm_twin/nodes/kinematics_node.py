@@ -33,8 +33,6 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -43,11 +41,11 @@ from ..model.manipulator import ManipulatorFileError, load_manipulator, package_
 from ..model.redundancy import resolve_stroke
 from ..model import fast_check
 from ..model.fast_check import FastChecker
-from ..model.safety import load_thresholds
+from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .gate_state import GATE_STATE_QOS, GATE_STATE_TOPIC
 from .kernel_readiness import KernelReadiness
-from .parameters import check_unknown_overrides
+from .parameters import declare_table, file_parameters
 from .node_runner import StartupError, spin_node
 from .messages import (REJECTION_TOPIC, MalformedCommand, PoseCommand, error_stamp,
                        parse_pose_joint_state, parse_pose_stamped, pose_message,
@@ -79,6 +77,36 @@ STROKE_RATE_WINDOW_S = 0.5
 # within MONITOR_TIMEOUT_S + MONITOR_WATCH_PERIOD_S, < 1 s).
 MONITOR_TIMEOUT_S = 0.3
 MONITOR_WATCH_PERIOD_S = 0.1
+# the node whose thresholds the automatic stroke keeps its margin to (safety_params_file)
+MONITOR_NODE_NAME = 'safety_monitor'
+
+# name: (default, description, bounds): nodes/parameters.py; all read-only
+PARAMETERS = {
+    'manipulator_file': ('', 'Manipulator geometry YAML (empty: params/thesis_manipulator.yaml)',
+                         None),
+    'frame_id': ('world', 'World frame CS1; commands in another frame are dropped', None),
+    'diagnostics_period_s': (0.5, 'Period of the /diagnostics status [s]', (0.05, 10.0)),
+    'stroke_resolution': ('automatic', "How a 6-DOF command gets its stroke: 'automatic' "
+                          "(safest s23, redundancy resolution) or 'hold' (the last command's "
+                          "s23, else default_stroke_m)", ('automatic', 'hold')),
+    'safety_params_file': ('', 'The safety monitor\'s parameter file, whose thresholds the '
+                           'automatic stroke keeps its margin to (empty: '
+                           'params/safety_monitor.yaml)', None),
+}
+STROKE_PARAMETERS = ('default_stroke_m', 'max_stroke_step_m')
+
+
+def stroke_parameters(manip) -> dict:
+    """The table of the parameters whose default and range are the manipulator's stroke's;
+    default_stroke_m may be changed at run time."""
+    stroke_range_m = max(manip.stroke_max_m - manip.stroke_min_m, 1e-6)
+    return {
+        'default_stroke_m': (0.5 * (manip.stroke_min_m + manip.stroke_max_m),
+                             'Stroke s23 [m] of a 6-DOF command before any 7-DOF command',
+                             (manip.stroke_min_m, manip.stroke_max_m)),
+        'max_stroke_step_m': (0.05, 'Largest change of the automatic stroke between '
+                              'consecutive commands [m]', (1e-6, stroke_range_m)),
+    }
 
 
 class KinematicsNode(Node):
@@ -129,55 +157,24 @@ class KinematicsNode(Node):
             f"frame '{self._frame_id}'")
 
     # -- parameters ----------------------------------------------------------------------------
-    def _declare(self, name, default, description, read_only=True, floating_range=None):
-        descriptor = ParameterDescriptor(description=description, read_only=read_only)
-        if floating_range is not None:
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(floating_range[0]), to_value=float(floating_range[1]), step=0.0)]
-        try:
-            return self.declare_parameter(name, default, descriptor).value
-        except ParameterException as error:
-            raise StartupError(f"parameter '{name}': {error}") from None
-
     def _declare_parameters(self) -> None:
-        path = self._declare('manipulator_file', '',
-                             'Manipulator geometry YAML (empty: params/thesis_manipulator.yaml)')
-        self._manipulator_file = path or package_share_path('params', 'thesis_manipulator.yaml')
+        # two tables: the stroke's range and default come from the manipulator file
+        values = declare_table(self, PARAMETERS, also_known=STROKE_PARAMETERS)
+        self._manipulator_file = (values['manipulator_file']
+                                  or package_share_path('params', 'thesis_manipulator.yaml'))
         try:
             self._manipulator = load_manipulator(self._manipulator_file)
         except ManipulatorFileError as error:
             raise StartupError(f"parameter 'manipulator_file': {error}") from None
-        self._frame_id = self._declare('frame_id', 'world',
-                                       'World frame CS1; commands in another frame are dropped')
+        self._frame_id = values['frame_id']
         if not self._frame_id:
             raise StartupError("parameter 'frame_id': must not be empty")
-        manip = self._manipulator
-        self._declare('default_stroke_m', 0.5 * (manip.stroke_min_m + manip.stroke_max_m),
-                      'Stroke s23 [m] of a 6-DOF command before any 7-DOF command',
-                      read_only=False, floating_range=(manip.stroke_min_m, manip.stroke_max_m))
-        self._diagnostics_period_s = self._declare(
-            'diagnostics_period_s', 0.5, 'Period of the /diagnostics status [s]',
-            floating_range=(0.05, 10.0))
-        self._stroke_resolution = self._declare(
-            'stroke_resolution', 'automatic',
-            "How a 6-DOF command gets its stroke: 'automatic' (safest s23, redundancy "
-            "resolution) or 'hold' (the last command's s23, else default_stroke_m)")
-        if self._stroke_resolution not in ('automatic', 'hold'):
-            raise StartupError("parameter 'stroke_resolution': must be 'automatic' or 'hold', "
-                               f'got {self._stroke_resolution!r}')
-        self._max_stroke_step_m = self._declare(
-            'max_stroke_step_m', 0.05,
-            'Largest change of the automatic stroke between consecutive commands [m]',
-            floating_range=(1e-6, max(manip.stroke_max_m - manip.stroke_min_m, 1e-6)))
-        safety_file = self._declare(
-            'safety_params_file', '',
-            'Safety thresholds the automatic stroke keeps its margin to '
-            '(empty: params/safety_monitor.yaml)')
-        try:
-            self._thresholds = load_thresholds(
-                safety_file or package_share_path('params', 'safety_monitor.yaml'))
-        except (OSError, ValueError) as error:
-            raise StartupError(f"parameter 'safety_params_file': {error}") from None
+        self._diagnostics_period_s = values['diagnostics_period_s']
+        self._stroke_resolution = values['stroke_resolution']
+        stroke = declare_table(self, stroke_parameters(self._manipulator),
+                               runtime=('default_stroke_m',), also_known=PARAMETERS)
+        self._max_stroke_step_m = stroke['max_stroke_step_m']
+        self._thresholds = self._monitor_thresholds(values['safety_params_file'])
         # the candidates' figures (lengths, tensions, zeta_9) with the compiled check: ~10 us;
         # from the cache it is loaded here, cold it compiles in the background (meanwhile no
         # candidates, and 6-DOF strokes from the numpy model: the monitor vetoes as not ready)
@@ -185,11 +182,17 @@ class KinematicsNode(Node):
         self._kernels = KernelReadiness(
             lambda: self._fast.check(np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])),
             (fast_check.__file__,), self.get_logger())
-        known = {'manipulator_file', 'frame_id', 'default_stroke_m', 'diagnostics_period_s',
-                 'stroke_resolution', 'max_stroke_step_m', 'safety_params_file', 'use_sim_time'}
-        # rclpy ignores overrides it was not asked to declare: a typo would go unnoticed
-        # (keys of a shared /** section are ignored: nodes/parameters.py)
-        check_unknown_overrides(self, sorted(known))
+
+    def _monitor_thresholds(self, path: str):
+        """The safety monitor's thresholds, from its parameter file as the monitor of this
+        namespace reads it: the automatic stroke keeps its margin to the very limits the
+        monitor vetoes at (and candidates carry its figures), so both must read one file."""
+        path = path or package_share_path('params', 'safety_monitor.yaml')
+        monitor = self.get_namespace().rstrip('/') + '/' + MONITOR_NODE_NAME
+        try:
+            return thresholds_from_parameters(file_parameters(path, monitor), path)
+        except (OSError, ValueError) as error:
+            raise StartupError(f"parameter 'safety_params_file': {error}") from None
 
     # -- commands ------------------------------------------------------------------------------
     def _drop(self, topic: str, stamp, error: MalformedCommand) -> None:

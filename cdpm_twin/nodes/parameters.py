@@ -1,10 +1,16 @@
-"""The nodes' parameters, declared from one table each: (default, description, bounds).
+"""The nodes' parameters, declared from one table each: name -> (default, description, bounds).
 
-`declare_table` declares every entry with a descriptor (read-only unless named in `runtime`;
-the floating-point or integer range from its bounds) and returns the values. It stops
-start-up (StartupError naming the key) on a key the table does not know (rclpy would ignore
-a misspelt override, which would silently keep its default), a non-finite float, an integer
-given for a float, and anything rclpy refuses (a value out of range, a wrong type).
+The one way every node of the package (kinematics_node, safety_monitor, sim_robot,
+winch_driver, recorder, replay) declares its parameters. The type is the default's (or a
+`Parameter.Type` for an array without a default); bounds are (min, max) of a number, the
+allowed values of a string (a tuple of strings), or None. `declare_table` declares every
+entry with a descriptor (read-only unless named in `runtime`; the floating-point or integer
+range from its bounds) and returns the values. It stops start-up (StartupError naming the
+key) on a key the table does not know (rclpy would ignore a misspelt override, which would
+silently keep its default), a non-finite float, an integer given for a float, a string not
+among its allowed values, and anything rclpy refuses (a value out of range, a wrong type).
+A node whose defaults depend on another parameter (the kinematics node's stroke range on its
+manipulator) declares two tables, each naming the other's keys in `also_known`.
 
 Unknown keys and shared files (`check_unknown_overrides`, used by every node): a key this
 node does not know stops start-up when it was meant for this node — from a section of a
@@ -17,6 +23,11 @@ others. rclpy hands the node the merged overrides and not where each came from, 
 them) to find the sections that match the node's fully qualified name. A file that launch
 writes for a node's own `<param>` entries (`launch_params_*`, keyed `/**`) is the node's
 own: its keys count as meant for this node.
+
+`file_parameters` reads the values a parameter file gives one node, matched as rcl matches
+them: for a node that must know another node's values (the kinematics node keeps its margin
+to the monitor's thresholds) and for bringup (where the recorder writes), so that no node
+parses a parameter file its own way.
 """
 from __future__ import annotations
 
@@ -127,6 +138,39 @@ def check_unknown_overrides(node, known, argv=None) -> list[str]:
     return unknown
 
 
+def file_parameters(path, fully_qualified_name: str) -> dict:
+    """The `ros__parameters` that the file `path` gives the node `fully_qualified_name`
+    (`/safety_monitor`, `/ns1/recorder`): every matching section, merged in file order as
+    rcl merges them; nested mappings as dotted names. OSError, or ValueError naming the file
+    when it is not a parameter file."""
+    import yaml
+    with open(path, encoding='utf-8') as handle:
+        try:
+            document = yaml.safe_load(handle) or {}
+        except yaml.YAMLError as error:
+            raise ValueError(f'{path}: not valid YAML: {error}') from None
+    if not isinstance(document, dict):
+        raise ValueError(f'{path}: expected `<node>: ros__parameters: ...`')
+    values = {}
+    for section, body in document.items():
+        if not isinstance(section, str) or not section_matches(section, fully_qualified_name):
+            continue
+        keys = body.get('ros__parameters') if isinstance(body, dict) else None
+        if not isinstance(keys, dict):
+            raise ValueError(f'{path}: section {section!r}: expected `ros__parameters:`')
+        values.update(_flat_items(keys))
+    return values
+
+
+def _flat_items(tree: dict, prefix: str = '') -> dict:
+    """name -> value of a ros__parameters mapping (nested mappings: dotted names)."""
+    out = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        out.update(_flat_items(value, name + '.') if isinstance(value, dict) else {name: value})
+    return out
+
+
 def declare_table(node, table: dict, runtime=frozenset(), also_known=()) -> dict:
     """Declare every parameter of `table` on `node`; name -> value. `also_known`: keys the
     node declares itself (not refused as unknown)."""
@@ -149,8 +193,13 @@ def declare_table(node, table: dict, runtime=frozenset(), also_known=()) -> dict
                 and bounds is not None:
             descriptor.integer_range = [IntegerRange(from_value=bounds[0],
                                                      to_value=bounds[1], step=1)]
+        elif isinstance(default, str) and bounds is not None:
+            descriptor.additional_constraints = 'one of: ' + ', '.join(bounds)
         try:
             values[name] = node.declare_parameter(name, default, descriptor).value
         except ParameterException as error:
             raise StartupError(f"parameter '{name}': {error}") from None
+        if isinstance(default, str) and bounds is not None and values[name] not in bounds:
+            raise StartupError(f"parameter '{name}': must be one of {', '.join(bounds)}, "
+                               f'got {values[name]!r}')
     return values
