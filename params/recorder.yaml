@@ -1,5 +1,5 @@
 # Parameters of the recorder node (cdpm_twin/nodes/recorder.py); see msg_docs/recorder.md.
-# The node reads this file for its defaults; --ros-args -p / --params-file override it.
+# The same values as the node's built-in defaults (a test checks that); bringup passes this file.
 # keyed /**/<node>: the node of that name in any namespace (bringup --ros-args -r __ns:=...)
 /**/recorder:
   ros__parameters:

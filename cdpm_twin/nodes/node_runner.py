@@ -1,9 +1,11 @@
 """Running the twin's nodes as a process: rclpy.init, build, spin, shut down.
 
-Shared by kinematics_node, safety_monitor and twin_container (both nodes in one process) so
-that all start, fail and stop alike: exit code 0 on a normal shutdown (SIGINT/SIGTERM, also
-while the nodes are still being built), 2 when start-up fails, with one line on stderr that
-names the parameter and no traceback.
+Shared by every node process of the package (kinematics_node, safety_monitor, twin_container
+with both nodes in one process, sim_robot, winch_driver, recorder, replay) so that all start,
+fail and stop alike: exit code 0 on a normal shutdown (SIGINT/SIGTERM, also while the nodes
+are still being built), 2 when start-up fails, with one line on stderr that names the
+parameter and no traceback. `spin_node`/`spin_nodes` spin the nodes until a stop signal;
+`run_node` runs a node's own work in the main thread instead (replay plays a bag, then ends).
 
 Signals: rclpy's own SIGINT/SIGTERM handlers are not installed. They shut the context down
 from rclpy's signal thread while a callback may be running in the executor, and chain to
@@ -81,9 +83,18 @@ def _try_shutdown() -> None:
             raise
 
 
-def spin_node(node_class, name: str, args=None) -> int:
-    """rclpy.init, build `node_class()`, spin it with the EventsExecutor; the exit code."""
-    return spin_nodes([node_class], name, args)
+def spin_node(node_class, name: str, args=None, make_executor=None) -> int:
+    """rclpy.init, build `node_class()`, spin it with the EventsExecutor (or
+    `make_executor(nodes)`); the exit code."""
+    return spin_nodes([node_class], name, args, make_executor)
+
+
+def run_node(node_class, name: str, args, work) -> int:
+    """rclpy.init, build `node_class()`, then `work(node, stop_requested)` in this thread
+    instead of a spin loop (it polls `stop_requested()` and returns when done or asked to
+    stop); signals, shutdown and exit codes as spin_node."""
+    return _run([node_class], name, args, lambda nodes, stop: work(
+        nodes[0], lambda: stop.requested or not rclpy.ok()))
 
 
 PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
@@ -97,9 +108,39 @@ def use_participant_profile(environ=os.environ) -> None:
         environ[PROFILE_ENV] = package_share_path('params', 'fastdds_profile.xml')
 
 
-def spin_nodes(node_classes, name: str, args=None) -> int:
+def spin_nodes(node_classes, name: str, args=None, make_executor=None) -> int:
     """rclpy.init, build each of `node_classes` (in order, in one context: one DDS
-    participant), spin them all with one EventsExecutor in this thread; the exit code."""
+    participant), spin them all with one EventsExecutor (or `make_executor(nodes)`) in this
+    thread; the exit code."""
+    return _run(node_classes, name, args,
+                lambda nodes, stop: _spin(nodes, stop, make_executor))
+
+
+def _spin(nodes, stop, make_executor) -> None:
+    """Spin `nodes` until a stop signal or an external shutdown; the executor stopped after."""
+    if make_executor is None:
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
+    else:
+        executor = make_executor(nodes)
+    try:
+        for node in nodes:
+            executor.add_node(node)
+        # The EventsExecutor of rclpy 7.1.6 never runs a callback in spin() or in a wait
+        # without timeout (it busy-loops); waits with a timeout work, so spin in slices, and
+        # a stop signal is seen between two of them.
+        never = rclpy.Future()
+        while not stop.requested and rclpy.ok():
+            executor.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
+    finally:
+        # stopped first (no callback runs after this), then the nodes are destroyed
+        executor.shutdown()
+
+
+def _run(node_classes, name: str, args, body) -> int:
+    """What every node process does around its `body(nodes, stop)`: the participant profile,
+    rclpy.init, the stop signals, building the nodes (StartupError: exit 2), and after the
+    body, destroying the nodes and shutting the context down (exit 0)."""
     use_participant_profile()
     from .parameters import set_process_arguments
     set_process_arguments(args)    # whose --params-file sections are the nodes' own
@@ -141,31 +182,19 @@ def spin_nodes(node_classes, name: str, args=None) -> int:
             raise
         print(f'[{name}] stopped during start-up', file=sys.stderr)
         return 0
-    from rclpy.experimental import EventsExecutor
-    executor = None
     try:
         # Everything built so far (modules, numba dispatchers, the model) lives as long as the
         # process: out of the collector's way, so that a full collection scans only what the
         # callbacks allocate (a collection over all of it stalled a callback for ~5 ms).
         gc.collect()
         gc.freeze()
-        executor = EventsExecutor()
-        for node in nodes:
-            executor.add_node(node)
-        # The EventsExecutor of rclpy 7.1.6 never runs a callback in spin() or in a wait
-        # without timeout (it busy-loops); waits with a timeout work, so spin in slices, and
-        # a stop signal is seen between two of them.
-        never = rclpy.Future()
-        while not stop.requested and rclpy.ok():
-            executor.spin_until_future_complete(never, timeout_sec=SPIN_SLICE_S)
+        body(nodes, stop)
     except ExternalShutdownException:
         pass
     finally:
         stop.building = False
-        # Stop the executor first (no callback runs after this), then destroy the nodes,
-        # then shut the context down: a callback never meets a shut-down context.
-        if executor is not None:
-            executor.shutdown()
+        # The body has stopped its executor (no callback runs after this); then the nodes are
+        # destroyed, then the context is shut down: a callback never meets a shut-down context.
         for node in reversed(nodes):
             node.destroy_node()
         _try_shutdown()

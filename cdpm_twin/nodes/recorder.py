@@ -9,31 +9,28 @@ Each wanted topic is subscribed as soon as a publisher of it is discovered (the 
 polled every ``discovery_period_s``), with the type that publisher offers and a QoS that
 matches every offered profile: reliable only if all publishers are reliable, transient_local
 only if all are (so the latched ``verdict`` is received on joining). Subscriptions are
-``raw=True``: CDR bytes go to the writer without deserialising. SIGINT and SIGTERM close the
-bag properly (last chunk, summary, final metadata.yaml); after SIGKILL run
-``python -m cdpm_twin.bag_io.recover BAG``.
+``raw=True``: CDR bytes go to the writer without deserialising. The process runs on
+:mod:`cdpm_twin.nodes.node_runner` like every node: SIGINT and SIGTERM stop the executor, and
+destroying the node closes the bag properly (last chunk, summary, final metadata.yaml), also
+after a callback failed (exit 1); a bad parameter or an existing output_dir stops start-up
+(exit 2). After SIGKILL run ``python -m cdpm_twin.bag_io.recover BAG``.
 """
 from __future__ import annotations
 
 import os
-import signal
 import sys
 import time
 from typing import Dict, List, Optional
 
-import rclpy
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType)
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
                        ReliabilityPolicy)
-from rclpy.signals import SignalHandlerOptions
 
 from cdpm_twin.bag_io.qos import make_qos
 from cdpm_twin.bag_io.reader import message_class
 from cdpm_twin.bag_io.writer import BagExistsError, BagWriter
-from .node_runner import StartupError, use_participant_profile
-from .parameters import check_unknown_overrides, set_process_arguments
+from .node_runner import StartupError, spin_node
+from .parameters import declare_table, file_parameters
 
 #: Every topic of the twin's contract (root namespace).
 DEFAULT_TOPICS = [
@@ -43,21 +40,31 @@ DEFAULT_TOPICS = [
     'tracking_error',
 ]
 
-#: Built-in defaults; params/recorder.yaml holds the same values (a test checks that).
-DEFAULTS = {
-    'topics': DEFAULT_TOPICS,
-    'output_dir': '',
-    'split_size_bytes': 0,
-    'split_duration_s': 0.0,
-    'chunk_size_bytes': 32 * 1024,
-    'flush_interval_s': 0.25,
-    'discovery_period_s': 0.2,
-    'queue_depth': 1000,
-    'compression': 'none',
-    'executor': 'events',
-}
-
 _INT64_MAX = 2**63 - 1
+NODE_NAME = 'recorder'
+
+# name: (default, description, bounds): nodes/parameters.py; all read-only.
+# params/recorder.yaml holds the same defaults (a test checks that).
+PARAMETERS = {
+    'topics': (DEFAULT_TOPICS, 'topics to record (relative names resolve in the node '
+               'namespace)', None),
+    'output_dir': ('', 'bag directory to create; empty = ./bags_out/cdpm_twin_<time>; must '
+                   'not exist', None),
+    'split_size_bytes': (0, 'start a new .mcap file at this size [bytes]; 0 = never',
+                         (0, _INT64_MAX)),
+    'split_duration_s': (0.0, 'start a new .mcap file after this much recorded time [s]; '
+                         '0 = never', (0.0, 1e9)),
+    'chunk_size_bytes': (32 * 1024, 'MCAP chunk size [bytes]', (1024, 64 * 1024 * 1024)),
+    'flush_interval_s': (0.25, 'close, write and fsync the open chunk at least this often '
+                         '[s]: bounds what kill -9 loses', (0.0, 10.0)),
+    'discovery_period_s': (0.2, 'graph poll period for new topics [s]', (0.01, 10.0)),
+    'queue_depth': (1000, 'subscription queue depth [messages]', (1, 100000)),
+    'compression': ('none', 'MCAP chunk compression', ('none', 'zstd', 'lz4')),
+    'executor': ('events', 'single (SingleThreadedExecutor) or events (EventsExecutor)',
+                 ('single', 'events')),
+}
+#: The defaults of PARAMETERS, name -> value.
+DEFAULTS = {name: entry[0] for name, entry in PARAMETERS.items()}
 
 
 def default_output_dir(now: Optional[float] = None) -> str:
@@ -96,60 +103,36 @@ def subscription_qos(offered: List[QoSProfile], depth: int) -> QoSProfile:
         liveliness=LivelinessPolicy.AUTOMATIC)
 
 
-def _package_params_file() -> Optional[str]:
-    """params/recorder.yaml of the installed package, else of the source tree."""
-    candidates = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(os.path.join(get_package_share_directory('cdpm_twin'),
-                                       'params', 'recorder.yaml'))
-    except Exception:  # not installed with colcon: fall back to the source tree
-        pass
-    here = os.path.dirname(os.path.abspath(__file__))
-    candidates.append(os.path.join(here, '..', '..', 'params', 'recorder.yaml'))
-    return next((c for c in candidates if os.path.isfile(c)), None)
-
-
-def load_defaults(path: Optional[str] = None) -> dict:
-    """Built-in defaults overlaid with the ``recorder.ros__parameters`` of ``path``
-    (default: the package's params/recorder.yaml). Parameters given on the command line or
-    with --params-file still override these."""
-    values = dict(DEFAULTS)
-    path = path or _package_params_file()
-    if path:
-        import yaml
-        try:
-            with open(path, encoding='utf-8') as f:
-                data = yaml.safe_load(f) or {}
-            # keyed by the node's name, fully qualified, /**/recorder (any namespace) or /**
-            entry = next((data[k] for k in ('recorder', '/recorder', '/**/recorder', '/**')
-                          if k in data), {})
-            params = entry.get('ros__parameters') or {}
-            values.update({k: v for k, v in params.items() if k in DEFAULTS})
-        except (OSError, yaml.YAMLError, AttributeError):
-            pass
-    return values
+def load_defaults(path: str) -> dict:
+    """The recorder's defaults overlaid with what the parameter file ``path`` gives a root
+    namespace recorder (bringup: where the recorder of a params dir writes)."""
+    given = file_parameters(path, '/' + NODE_NAME)
+    return {**DEFAULTS, **{k: v for k, v in given.items() if k in DEFAULTS}}
 
 
 class Recorder(Node):
     """Node 'recorder': subscribes raw to ``topics`` as they appear and writes a bag."""
 
     def __init__(self, **kwargs) -> None:
-        super().__init__('recorder', **kwargs)
-        d = load_defaults()
-        p = self._declare(d)
+        super().__init__(NODE_NAME, **kwargs)
+        self.writer = None      # until the bag is open (destroy_node closes it)
+        p = declare_table(self, PARAMETERS)
         self.output_dir = os.path.abspath(p['output_dir'] or default_output_dir())
         if os.path.exists(self.output_dir):
-            raise BagExistsError(f'output_dir {self.output_dir} exists already; '
-                                 f'choose a new directory (a bag is never overwritten)')
+            raise StartupError(f'output_dir {self.output_dir} exists already; '
+                               f'choose a new directory (a bag is never overwritten)')
         self.queue_depth = p['queue_depth']
         self.executor_kind = p['executor']
-        self.writer = BagWriter(
-            self.output_dir, chunk_size_bytes=p['chunk_size_bytes'],
-            flush_interval_s=p['flush_interval_s'], split_size_bytes=p['split_size_bytes'],
-            split_duration_s=p['split_duration_s'], compression=p['compression'],
-            custom_data={'recorder': 'cdpm_twin'})
-        self.writer.open()
+        try:
+            writer = BagWriter(
+                self.output_dir, chunk_size_bytes=p['chunk_size_bytes'],
+                flush_interval_s=p['flush_interval_s'], split_size_bytes=p['split_size_bytes'],
+                split_duration_s=p['split_duration_s'], compression=p['compression'],
+                custom_data={'recorder': 'cdpm_twin'})
+            writer.open()
+        except (BagExistsError, ValueError, OSError) as error:
+            raise StartupError(f'output_dir {self.output_dir}: {error}') from None
+        self.writer = writer
         self._wanted: List[str] = []
         for t in p['topics']:
             name = self.resolve_topic_name(t)
@@ -163,54 +146,6 @@ class Recorder(Node):
         self._flush_timer = self.create_timer(
             max(0.02, min(0.1, p['flush_interval_s'] / 2)), self.writer.maybe_flush)
         self.get_logger().info(f'recording {len(self._wanted)} topics into {self.output_dir}')
-
-    def _declare(self, d: dict) -> dict:
-        def desc(text, ptype, **rng):
-            kw = {}
-            if 'int_range' in rng:
-                lo, hi = rng['int_range']
-                kw['integer_range'] = [IntegerRange(from_value=lo, to_value=hi, step=0)]
-            if 'float_range' in rng:
-                lo, hi = rng['float_range']
-                kw['floating_point_range'] = [FloatingPointRange(from_value=lo, to_value=hi,
-                                                                 step=0.0)]
-            return ParameterDescriptor(description=text, type=ptype, read_only=True, **kw)
-        S, I, F, SA = (ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_INTEGER,
-                       ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_STRING_ARRAY)
-        spec = [
-            ('topics', SA, 'topics to record (relative names resolve in the node namespace)',
-             {}),
-            ('output_dir', S, 'bag directory to create; empty = ./bags_out/cdpm_twin_<time>; '
-             'must not exist', {}),
-            ('split_size_bytes', I, 'start a new .mcap file at this size [bytes]; 0 = never',
-             {'int_range': (0, _INT64_MAX)}),
-            ('split_duration_s', F, 'start a new .mcap file after this much recorded time '
-             '[s]; 0 = never', {'float_range': (0.0, 1e9)}),
-            ('chunk_size_bytes', I, 'MCAP chunk size [bytes]',
-             {'int_range': (1024, 64 * 1024 * 1024)}),
-            ('flush_interval_s', F, 'close, write and fsync the open chunk at least this '
-             'often [s]: bounds what kill -9 loses', {'float_range': (0.0, 10.0)}),
-            ('discovery_period_s', F, 'graph poll period for new topics [s]',
-             {'float_range': (0.01, 10.0)}),
-            ('queue_depth', I, 'subscription queue depth [messages]',
-             {'int_range': (1, 100000)}),
-            ('compression', S, 'MCAP chunk compression: none, zstd or lz4', {}),
-            ('executor', S, 'single (SingleThreadedExecutor) or events (EventsExecutor)', {}),
-        ]
-        # a key the recorder does not know stops it, unless it comes from a shared /**
-        # section (nodes/parameters.py)
-        check_unknown_overrides(self, [entry[0] for entry in spec])
-        values = {}
-        for name, ptype, text, rng in spec:
-            self.declare_parameter(name, d[name], desc(text, ptype, **rng))
-            values[name] = self.get_parameter(name).value
-        if values['compression'] not in ('none', 'zstd', 'lz4'):
-            raise ValueError(f'compression must be none, zstd or lz4, not '
-                             f'{values["compression"]!r}')
-        if values['executor'] not in ('single', 'events'):
-            raise ValueError(f'executor must be single or events, not {values["executor"]!r}')
-        values['topics'] = list(values['topics'])
-        return values
 
     # -- discovery -------------------------------------------------------------------------
     def _discover(self) -> None:
@@ -269,61 +204,29 @@ class Recorder(Node):
         self.writer.close()
         return self.writer.message_count
 
+    def destroy_node(self) -> None:
+        """Close the bag (node_runner destroys the node after the executor stopped), then
+        the node."""
+        if self.writer is not None:
+            n = self.close_bag()
+            self.writer = None
+            print(f'recorder: closed {self.output_dir} with {n} messages', file=sys.stderr,
+                  flush=True)
+        super().destroy_node()
 
-def _make_executor(kind: str, context):
-    if kind == 'events':
+
+def make_executor(nodes):
+    """The executor of the recorder's `executor` parameter (node_runner spins it)."""
+    if nodes[0].executor_kind == 'events':
         from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=context)
+        return EventsExecutor()
     from rclpy.executors import SingleThreadedExecutor
-    return SingleThreadedExecutor(context=context)
+    return SingleThreadedExecutor()
 
 
 def main(args: Optional[List[str]] = None) -> int:
     """Entry point of ``ros2 run cdpm_twin recorder``; returns the exit status."""
-    argv = sys.argv if args is None else args
-    # Own signal handling: the bag must be closed in the main flow, not torn down by rclpy.
-    use_participant_profile()   # a 1 s DDS lease: peers notice this process die
-    set_process_arguments(argv)
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop = {'signal': None}
-
-    def on_signal(signum, _frame):
-        stop['signal'] = signum
-        # stopping: a second signal (Ctrl-C to the group, then bringup's SIGINT) must not
-        # kill the process while it closes the bag, nor at exit, when Python resets handlers
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    node = None
-    status = 0
-    try:
-        try:
-            node = Recorder()
-        except (BagExistsError, ValueError, StartupError) as exc:
-            print(f'recorder: {exc}', file=sys.stderr)
-            return 2
-        executor = _make_executor(node.executor_kind, node.context)
-        executor.add_node(node)
-        try:
-            # spin_once returns at least every 0.1 s, so the Python signal handler runs.
-            while stop['signal'] is None and rclpy.ok(context=node.context):
-                executor.spin_once(timeout_sec=0.1)
-        finally:
-            executor.shutdown(timeout_sec=1.0)
-    except Exception as exc:  # keep what was recorded even if a callback failed
-        print(f'recorder: error: {exc!r}', file=sys.stderr)
-        status = 1
-    finally:
-        if node is not None:
-            n = node.close_bag()
-            print(f'recorder: closed {node.output_dir} with {n} messages', file=sys.stderr,
-                  flush=True)
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return status
+    return spin_node(Recorder, NODE_NAME, args, make_executor)
 
 
 if __name__ == '__main__':

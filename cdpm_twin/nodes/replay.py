@@ -2,23 +2,37 @@
 
 ``ros2 run cdpm_twin replay BAG [--rate R] [--loop] [--remap FROM:=TO ...] [--topics T ...]``
 (or ``python -m cdpm_twin.nodes.replay ...``). Options: msg_docs/replay.md. Exits 0 when
-the bag has been played (or on SIGINT/SIGTERM), 2 on bad arguments or a missing bag.
+the bag has been played (or on SIGINT/SIGTERM), 2 on bad arguments or a missing bag (or a
+ROS parameter given to it: it has none, and refuses unknown keys as every node does). The
+process runs on :mod:`cdpm_twin.nodes.node_runner` (`run_node`): the same signals, shutdown
+and exit codes as the other nodes; the replay itself runs in the main thread.
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import os
-import signal
 import sys
 from typing import Dict, Optional, Sequence
 
-import rclpy
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 from cdpm_twin.bag_io.replay import DEFAULT_TOPICS, replay_bag
-from .node_runner import use_participant_profile
+from .node_runner import run_node
+from .parameters import declare_table
+
+NODE_NAME = 'replay'
+# no ROS parameters: the replay is configured by its command line (build_parser)
+PARAMETERS: dict = {}
+
+
+class Replay(Node):
+    """Node 'replay': the publishers of a replayed bag (bag_io.replay.replay_bag)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        declare_table(self, PARAMETERS)     # refuses a key meant for it (nodes/parameters.py)
 
 
 def _remap_pair(text: str) -> tuple:
@@ -103,32 +117,21 @@ def main(args: Optional[Sequence[str]] = None) -> int:
     if not os.path.exists(opts.bag):
         print(f'replay: no bag at {opts.bag}', file=sys.stderr)
         return 2
-    use_participant_profile()   # a 1 s DDS lease: peers notice this process die
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop = {'signal': None}
+    return run_node(Replay, NODE_NAME, argv, functools.partial(_replay, opts))
 
-    def on_signal(signum, _frame):
-        stop['signal'] = signum
 
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-    node = Node('replay')
+def _replay(opts, node: Node, stop_requested) -> None:
+    """Play the bag of `opts` through `node` until it ends (or a stop is requested)."""
     remap: Dict[str, str] = dict(opts.remap)
-    try:
-        result = replay_bag(
-            node, opts.bag, None if opts.all_topics else opts.topics, rate_factor=opts.rate,
-            loop=opts.loop, remap=remap, qos_depth=opts.qos_depth,
-            wait_for_subscribers=opts.wait_subscribers, wait_timeout_s=opts.wait_timeout,
-            start_delay_s=opts.delay, should_stop=lambda: stop['signal'] is not None)
-        counts = ', '.join(f'{t}: {n}' for t, n in result.counts.items()) or 'nothing'
-        node.get_logger().info(f'replayed {counts} in {result.duration_s:.3f} s '
-                               f'({result.loops} loop(s))'
-                               + (', interrupted' if result.interrupted else ''))
-    finally:
-        node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    result = replay_bag(
+        node, opts.bag, None if opts.all_topics else opts.topics, rate_factor=opts.rate,
+        loop=opts.loop, remap=remap, qos_depth=opts.qos_depth,
+        wait_for_subscribers=opts.wait_subscribers, wait_timeout_s=opts.wait_timeout,
+        start_delay_s=opts.delay, should_stop=stop_requested)
+    counts = ', '.join(f'{t}: {n}' for t, n in result.counts.items()) or 'nothing'
+    node.get_logger().info(f'replayed {counts} in {result.duration_s:.3f} s '
+                           f'({result.loops} loop(s))'
+                           + (', interrupted' if result.interrupted else ''))
 
 
 if __name__ == '__main__':
