@@ -1,8 +1,10 @@
 """Helpers of the live tests: real nodes in separate processes over DDS, no mocks.
 
 - `spawn_node`: kinematics_node / safety_monitor as `sys.executable -m cdpm_twin.nodes.<name>
-  --ros-args --params-file ...` (the environment, with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-  from conftest.py, is inherited; only ROS_DOMAIN_ID may be set per test module).
+  --ros-args --params-file ...`, started by the package's one spawner (nodes/processes.py:
+  own process group, output to a log; the environment, with
+  ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST from conftest.py, is inherited; only ROS_DOMAIN_ID
+  may be set per test module).
 - `Probe`: the test process's own rclpy node (own context and domain) that publishes commands
   and records verdicts, clearances, /diagnostics and candidate setpoints.
 - the recorder: a third process (`python test/live_helpers.py record ...`) subscribed to
@@ -15,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -34,10 +35,9 @@ def params_path(name: str) -> str:
 
 
 def node_env(domain_id: int | None = None) -> dict:
-    env = dict(os.environ)
-    if domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(domain_id)
-    return env
+    """The environment of a node process of a test (nodes/processes.node_environment)."""
+    from cdpm_twin.nodes.processes import node_environment
+    return node_environment(domain_id=domain_id)
 
 
 def commissioning_args(log_path: str, pose=None) -> list[str]:
@@ -56,8 +56,7 @@ def spawn_node(module: str, params_file, log_path: str, domain_id: int | None = 
     twin_container); output goes to log_path. A monitor (alone or in the container) is
     commissioned (`commissioning_args`) unless `commission` is false or extra_args set the
     state file."""
-    from cdpm_twin.nodes.bringup import node_command
-    log = open(log_path, 'w', encoding='utf-8')
+    from cdpm_twin.nodes.processes import node_command, start
     command = node_command(module, params_file) + list(extra_args)
     if commission and module in ('safety_monitor', 'twin_container') and \
             not any(str(a).startswith('state_file:=') for a in extra_args):
@@ -71,37 +70,23 @@ def spawn_node(module: str, params_file, log_path: str, domain_id: int | None = 
             command[at:at] = words
         else:
             command += words
-    proc = subprocess.Popen(command, cwd=REPO_ROOT, env=node_env(domain_id), stdout=log,
-                            stderr=subprocess.STDOUT)
-    proc.log_path = log_path
-    log.close()
-    return proc
+    return start(command, log_path, env=node_env(domain_id), cwd=REPO_ROOT, log_mode='w')
 
 
 def spawn_recorder(out_path: str, expected_path: str, log_path: str,
                    domain_id: int | None = None,
                    params_file: str | None = None) -> subprocess.Popen:
-    log = open(log_path, 'w', encoding='utf-8')
+    from cdpm_twin.nodes.processes import start
     command = [sys.executable, os.path.abspath(__file__), 'record', '--out', out_path,
                '--expected', expected_path, '--params-file',
                params_file or params_path('safety_monitor.yaml')]
-    proc = subprocess.Popen(command, cwd=REPO_ROOT, env=node_env(domain_id), stdout=log,
-                            stderr=subprocess.STDOUT)
-    proc.log_path = log_path
-    log.close()
-    return proc
+    return start(command, log_path, env=node_env(domain_id), cwd=REPO_ROOT, log_mode='w')
 
 
 def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> int:
-    """SIGINT, then SIGKILL after `timeout`; the exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+    """SIGINT, then SIGKILL after `timeout`; the exit code (nodes/processes.stop)."""
+    from cdpm_twin.nodes.processes import stop
+    return stop(proc, timeout)
 
 
 def read_log(proc) -> str:

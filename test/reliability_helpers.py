@@ -93,25 +93,20 @@ def stream_index(key: str) -> tuple[int, int]:
     return (sec - STREAM_BASE_SEC) * 1000 + nanosec // 1_000_000, nanosec % 1_000_000
 
 
-# -- subprocesses --------------------------------------------------------------------------------
+# -- subprocesses (over the package's one spawner, nodes/processes.py) -------------------------
 def env_for(domain_id: int | None = None, extra: dict | None = None) -> dict:
-    env = dict(os.environ)
-    if domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(domain_id)
-    env.update(extra or {})
-    return env
+    """The environment of a process of these tests (nodes/processes.node_environment)."""
+    from cdpm_twin.nodes.processes import node_environment
+    return node_environment(domain_id=domain_id, extra=extra)
 
 
 def spawn(args, log_path: str, domain_id: int | None = None, env_extra: dict | None = None,
           prefix=()) -> subprocess.Popen:
-    """`[*prefix, sys.executable, *args]` with the inherited environment; output to log_path."""
-    log = open(log_path, 'a', encoding='utf-8')
-    proc = subprocess.Popen([*prefix, sys.executable, *args], cwd=REPO_ROOT,
-                            env=env_for(domain_id, env_extra), stdout=log,
-                            stderr=subprocess.STDOUT, start_new_session=True)
-    log.close()
-    proc.log_path = log_path
-    return proc
+    """`[*prefix, sys.executable, *args]` with the inherited environment, in its own process
+    group; output appended to log_path."""
+    from cdpm_twin.nodes.processes import start
+    return start([*prefix, sys.executable, *args], log_path, env=env_for(domain_id, env_extra),
+                 cwd=REPO_ROOT)
 
 
 def spawn_monitor(params_file: str, log_path: str, domain_id=None, parameters=None,
@@ -119,23 +114,21 @@ def spawn_monitor(params_file: str, log_path: str, domain_id=None, parameters=No
     """The monitor in its own process; commissioned the documented way (WARMUP_POSE and a
     state file beside its log) unless `commission` is false or `parameters` name the state
     file."""
-    args = ['-m', 'cdpm_twin.nodes.safety_monitor', '--ros-args', '--params-file', params_file]
+    from cdpm_twin.nodes.processes import node_command
     parameters = dict(parameters or {})
     if commission and 'state_file' not in parameters:
         from cdpm_twin.nodes.bringup import commissioning_parameters
         parameters = {**commissioning_parameters(
             WARMUP_POSE, os.path.splitext(log_path)[0] + '.state.json'), **parameters}
-    for key, value in parameters.items():
-        args += ['-p', f'{key}:={value}']
-    return spawn(args, log_path, domain_id, env_extra, prefix)
+    command = node_command('safety_monitor', params_file, parameters)
+    return spawn(command[1:], log_path, domain_id, env_extra, prefix)
 
 
 def spawn_kinematics(params_file: str, log_path: str, domain_id=None, parameters=None,
                      env_extra=None, prefix=()):
-    args = ['-m', 'cdpm_twin.nodes.kinematics_node', '--ros-args', '--params-file', params_file]
-    for key, value in (parameters or {}).items():
-        args += ['-p', f'{key}:={value}']
-    return spawn(args, log_path, domain_id, env_extra, prefix)
+    from cdpm_twin.nodes.processes import node_command
+    command = node_command('kinematics_node', params_file, parameters)
+    return spawn(command[1:], log_path, domain_id, env_extra, prefix)
 
 
 def spawn_streamer(out_path: str, log_path: str, rate_hz: float, duration_s: float, code: int,
@@ -157,20 +150,13 @@ def spawn_approved_recorder(out_path: str, log_path: str, domain_id=None, env_ex
 
 
 def stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> int | None:
-    """SIGINT, then SIGKILL after `timeout`; the exit code."""
-    if proc is None:
-        return None
-    if proc.poll() is None:
-        try:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
+    """SIGINT, then SIGKILL after `timeout`; the exit code (nodes/processes.stop)."""
+    from cdpm_twin.nodes.processes import stop as stop_process
+    return stop_process(proc, timeout)
 
 
 def kill9(proc: subprocess.Popen) -> None:
+    """SIGKILL to the process (only: a fault test kills exactly one process), and wait."""
     proc.send_signal(signal.SIGKILL)
     proc.wait()
 

@@ -9,7 +9,6 @@ process), and both nodes must go on approving good commands.
 """
 import math
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -24,6 +23,7 @@ from sensor_msgs.msg import JointState
 from cdpm_twin.model.pose import POSE_NAMES, quaternion_to_euler_xyz
 from cdpm_twin.nodes.messages import (REJECTION_TOPIC, pose_joint_state, rejection_notice,
                                       stamp_text)
+from cdpm_twin.nodes.processes import node_command, start
 from live_helpers import (REPO_ROOT, Twin, node_env, params_path, read_log, status_values,
                           verdict_values)
 
@@ -320,10 +320,8 @@ def test_bad_parameter_file_stops_the_monitor(tmp_path):
         path = tmp_path / f'{key}.yaml'
         path.write_text('safety_monitor:\n  ros__parameters:\n    '
                         + line.format(bad_manipulator=bad_manipulator) + '\n')
-        procs.append(subprocess.Popen(
-            [sys.executable, '-m', 'cdpm_twin.nodes.safety_monitor', '--ros-args',
-             '--params-file', str(path)], cwd=REPO_ROOT, env=node_env(DOMAIN_ID),
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+        procs.append(start(node_command('safety_monitor', str(path)), cwd=REPO_ROOT,
+                           env=node_env(DOMAIN_ID), stdout=subprocess.PIPE, text=True))
     for (key, _, words), proc in zip(BAD_PARAMETERS, procs):
         output, _ = proc.communicate(timeout=30)
         assert proc.returncode not in (0, None), output
@@ -341,11 +339,9 @@ def test_bad_parameter_file_stops_the_twin_container(tmp_path):
     kinematics.write_text('kinematics_node:\n  ros__parameters:\n    stroke_resolution: bogus\n')
     cases = [(params_path('kinematics_node.yaml'), monitor, "'sigma_min_threshold'"),
              (kinematics, params_path('safety_monitor.yaml'), "'stroke_resolution'")]
-    procs = [subprocess.Popen(
-        [sys.executable, '-m', 'cdpm_twin.nodes.twin_container', '--ros-args',
-         '--params-file', str(kin), '--params-file', str(mon)], cwd=REPO_ROOT,
-        env=node_env(DOMAIN_ID), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        for kin, mon, _ in cases]
+    procs = [start(node_command('twin_container', [str(kin), str(mon)]), cwd=REPO_ROOT,
+                   env=node_env(DOMAIN_ID), stdout=subprocess.PIPE, text=True)
+             for kin, mon, _ in cases]
     for (_, _, key), proc in zip(cases, procs):
         output, _ = proc.communicate(timeout=60)
         assert proc.returncode == 2, output

@@ -88,9 +88,9 @@ def sink_main() -> int:
 def twin(tmp_path_factory):
     folder = tmp_path_factory.mktemp('bad_input_budget')
     twin = Twin(folder, {}, DOMAIN_ID)
-    twin.sink = subprocess.Popen([sys.executable, os.path.abspath(__file__)], cwd=REPO_ROOT,
-                                 env=node_env(DOMAIN_ID), stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.STDOUT)
+    from cdpm_twin.nodes.processes import start
+    twin.sink = start([sys.executable, os.path.abspath(__file__)], env=node_env(DOMAIN_ID),
+                      cwd=REPO_ROOT, stdout=subprocess.DEVNULL)
     try:
         yield twin.start()
     finally:

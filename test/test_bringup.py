@@ -24,11 +24,11 @@ class Bringup:
     """`python -m cdpm_twin.nodes.bringup ...` with its output collected line by line."""
 
     def __init__(self, tmp_path, *args):
-        env = dict(os.environ, XDG_STATE_HOME=str(tmp_path / 'state'))   # its own state files
-        env['PYTHONPATH'] = os.pathsep.join(p for p in (REPO_ROOT, env.get('PYTHONPATH')) if p)
-        self.proc = subprocess.Popen([sys.executable, '-m', 'cdpm_twin.nodes.bringup', *args],
-                                     cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True)
+        from cdpm_twin.nodes.processes import node_environment, start
+        # its own state files
+        env = node_environment(extra={'XDG_STATE_HOME': str(tmp_path / 'state')})
+        self.proc = start([sys.executable, '-m', 'cdpm_twin.nodes.bringup', *args],
+                          env=env, cwd=tmp_path, stdout=subprocess.PIPE, text=True)
         self.lines = []
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()

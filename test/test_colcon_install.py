@@ -17,6 +17,8 @@ import time
 
 import pytest
 
+from cdpm_twin.nodes.processes import start
+
 # starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
 # (.ci/test.sh)
 pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
@@ -88,8 +90,7 @@ def test_each_node_starts_from_the_install(install, tmp_path, exe, node_name):
     args = [ros2_run_lookup(env, exe)]
     if exe == 'recorder':
         args += ['--ros-args', '-p', f'output_dir:={tmp_path / "bag"}']
-    proc = subprocess.Popen(args, env=env, cwd=tmp_path, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT)
+    proc = start(args, env=env, cwd=tmp_path, stdout=subprocess.PIPE)
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
@@ -118,10 +119,9 @@ def test_bringup_starts_the_whole_suite_and_stops_it_cleanly(install, tmp_path, 
 
     import rclpy
     _work, env = install
-    proc = subprocess.Popen([ros2_run_lookup(env, 'bringup'), '--bag-dir', str(tmp_path / 'bag')]
-                            + (['--composed'] if composed else []),
-                            env=env, cwd=tmp_path, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT)
+    proc = start([ros2_run_lookup(env, 'bringup'), '--bag-dir', str(tmp_path / 'bag')]
+                 + (['--composed'] if composed else []),
+                 env=env, cwd=tmp_path, stdout=subprocess.PIPE)
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
@@ -232,16 +232,14 @@ class _MonitorProbe:
 
 def _start_monitor(env, tmp_path, extra_env=None):
     full = dict(env, **(extra_env or {}))
-    log = open(tmp_path / 'monitor.log', 'w')
     started = time.monotonic()
     # commissioned (msg_docs/safety_monitor.md): else it knows no start pose and vetoes all
     from cdpm_twin.nodes.bringup import commissioning_parameters
     params = commissioning_parameters((5.0, 5.0, 5.0, 0.0, 0.0, 0.0, 3.0),
                                       str(tmp_path / 'state.json'))
-    proc = subprocess.Popen([ros2_run_lookup(env, 'safety_monitor'), '--ros-args']
-                            + [w for k, v in params.items() for w in ('-p', f'{k}:={v}')],
-                            env=full, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT)
-    log.close()
+    proc = start([ros2_run_lookup(env, 'safety_monitor'), '--ros-args']
+                 + [w for k, v in params.items() for w in ('-p', f'{k}:={v}')],
+                 str(tmp_path / 'monitor.log'), env=full, cwd=tmp_path, log_mode='w')
     return proc, started
 
 

@@ -12,7 +12,6 @@ independently, on 2,001 samples of the line, with the numpy reference check_pose
 import math
 import os
 import signal
-import subprocess
 import time
 
 import numpy as np
@@ -46,15 +45,13 @@ class Monitor:
     (as XDG_STATE_HOME: the default state file), in its own process."""
 
     def __init__(self, folder, state_home, domain_id, extra=()):
-        from cdpm_twin.nodes.bringup import node_command
+        from cdpm_twin.nodes.processes import node_command, start
         self.log_path = os.path.join(folder, f'monitor_{time.monotonic_ns()}.log')
         env = node_env(domain_id)
         env['XDG_STATE_HOME'] = str(state_home)
-        with open(self.log_path, 'w') as log:
-            self.proc = subprocess.Popen(
-                node_command('safety_monitor', params_path('safety_monitor.yaml')) + list(extra),
-                cwd=REPO_ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
-        self.proc.log_path = self.log_path
+        self.proc = start(
+            node_command('safety_monitor', params_path('safety_monitor.yaml')) + list(extra),
+            self.log_path, env=env, cwd=REPO_ROOT, log_mode='w')
 
     def kill(self):
         self.proc.send_signal(signal.SIGKILL)
@@ -142,13 +139,12 @@ def test_restart_after_kill_vetoes_the_jump_and_a_first_start_knows_nothing(prob
 
 
 def test_measured_state_gives_the_start_and_the_jump_is_vetoed_from_it(probe, tmp_path):
-    from cdpm_twin.nodes.bringup import node_command
-    robot_log = open(tmp_path / 'sim_robot.log', 'w')
-    robot = subprocess.Popen(
+    from cdpm_twin.nodes.processes import node_command, start
+    robot = start(
         node_command('sim_robot', params_path('sim_robot.yaml'))
         + ['-p', 'initial_pose:=[' + ', '.join(repr(float(v)) for v in SAFE_D) + ']'],
-        cwd=REPO_ROOT, env=node_env(probe.domain), stdout=robot_log, stderr=subprocess.STDOUT)
-    robot_log.close()
+        str(tmp_path / 'sim_robot.log'), env=node_env(probe.domain), cwd=REPO_ROOT,
+        log_mode='w')
     monitor = Monitor(tmp_path, tmp_path / 'state', probe.domain)   # no state, no commissioning
     try:
         wait_monitor(probe)
@@ -270,12 +266,10 @@ def test_a_forged_rejection_notice_cannot_overwrite_a_verdict(probe, tmp_path):
 
 
 def test_kinematics_node_reports_a_killed_monitor_within_a_second(probe, tmp_path):
-    from cdpm_twin.nodes.bringup import node_command
-    log = open(tmp_path / 'kinematics.log', 'w')
-    kinematics = subprocess.Popen(
-        node_command('kinematics_node', params_path('kinematics_node.yaml')), cwd=REPO_ROOT,
-        env=node_env(probe.domain), stdout=log, stderr=subprocess.STDOUT)
-    log.close()
+    from cdpm_twin.nodes.processes import node_command, start
+    kinematics = start(node_command('kinematics_node', params_path('kinematics_node.yaml')),
+                       str(tmp_path / 'kinematics.log'), env=node_env(probe.domain),
+                       cwd=REPO_ROOT, log_mode='w')
     monitor = Monitor(tmp_path, tmp_path / 'state', probe.domain,
                       ['-p', 'initial_pose:=[5.0, 5.0, 5.0, 0.0, 0.0, 0.0, 4.0]'])
     name = '/kinematics_node: commands'

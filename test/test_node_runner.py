@@ -14,6 +14,8 @@ import sys
 import pytest
 from domains import domain
 
+from cdpm_twin.nodes.processes import node_environment, start
+
 # starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
 # (.ci/test.sh)
 pytestmark = [pytest.mark.ros, pytest.mark.timing_free]
@@ -47,10 +49,7 @@ sys.exit(spin_nodes([HalfBuilt], 'half_built'))
 
 
 def _run(signal_name: str, mode: str) -> subprocess.CompletedProcess:
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(domain(3))
-    env['PYTHONPATH'] = os.pathsep.join(p for p in (REPO_ROOT, env.get('PYTHONPATH')) if p)
+    env = node_environment(domain_id=domain(3))
     return subprocess.run([sys.executable, '-c', SCRIPT, signal_name, mode], env=env,
                           capture_output=True, text=True, timeout=60)
 
@@ -106,10 +105,7 @@ def test_sigint_under_a_command_stream_stops_cleanly_every_time():
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = str(domain(4))
-    env['PYTHONPATH'] = os.pathsep.join(p for p in (REPO_ROOT, env.get('PYTHONPATH')) if p)
+    env = node_environment(domain_id=domain(4))
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
     node = rclpy.create_node('clean_stop_streamer', context=context)
@@ -128,8 +124,8 @@ def test_sigint_under_a_command_stream_stops_cleanly_every_time():
     failures = []
     try:
         for run in range(STOP_RUNS):
-            proc = subprocess.Popen([sys.executable, '-c', DRAINING_NODE], env=env,
-                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+            proc = start([sys.executable, '-c', DRAINING_NODE], env=env,
+                         stdout=subprocess.PIPE)
             deadline = time.monotonic() + 30
             # until the node takes the stream (then its callbacks run when SIGINT comes)
             while commands.get_subscription_count() < 1 and proc.poll() is None:

@@ -4,7 +4,6 @@ message; a SIGKILL at 1 kHz loses at most the last second, and recovery makes th
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from cdpm_twin.bag_io.qos import parse_qos_yaml
 from cdpm_twin.bag_io.reader import bag_files, read_bag_messages
 from cdpm_twin.bag_io.recover import recover_bag
+from cdpm_twin.nodes.processes import node_command, start
 
 pytestmark = pytest.mark.ros
 
@@ -35,14 +35,11 @@ NAMES = ['x', 'y', 'z', 'phi_x', 'phi_y', 'phi_z', 's23']
 def start_recorder(tmp_path, out_dir, topics, *extra):
     """The recorder as `python -m cdpm_twin.nodes.recorder`, inheriting the test environment
     (ROS_DOMAIN_ID, discovery range, ROS_LOG_DIR)."""
-    log = open(tmp_path / f'recorder_{os.path.basename(out_dir)}.log', 'w')
-    cmd = [sys.executable, '-m', 'cdpm_twin.nodes.recorder', '--ros-args',
-           '-p', f'output_dir:={out_dir}', '-p', f'topics:=[{",".join(topics)}]', *extra]
-    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=os.environ.copy(), stdout=log,
-                            stderr=subprocess.STDOUT)
-    proc.log_path = log.name
-    log.close()
-    return proc
+    cmd = node_command('recorder', extra_parameters={'output_dir': out_dir,
+                                                     'topics': f'[{",".join(topics)}]'},
+                       ros_args=extra)
+    return start(cmd, str(tmp_path / f'recorder_{os.path.basename(out_dir)}.log'),
+                 cwd=REPO_ROOT, log_mode='w')
 
 
 def log_text(proc):

@@ -19,6 +19,7 @@ from sensor_msgs.msg import JointState
 from cdpm_twin.bag_io.cdr import serialize
 from cdpm_twin.bag_io.qos import make_qos
 from cdpm_twin.bag_io.writer import BagWriter
+from cdpm_twin.nodes.processes import start
 
 pytestmark = pytest.mark.ros
 
@@ -81,10 +82,14 @@ class Listener:
         rclpy.shutdown(context=self.ctx)
 
 
+def start_replay(*args):
+    """`python -m cdpm_twin.nodes.replay *args` (nodes/processes.py), its output piped."""
+    return start([sys.executable, '-m', 'cdpm_twin.nodes.replay', *args], cwd=REPO_ROOT,
+                 stdout=subprocess.PIPE, text=True)
+
+
 def run_replay(*args, timeout=60):
-    cmd = [sys.executable, '-m', 'cdpm_twin.nodes.replay', *args]
-    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=os.environ.copy(),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = start_replay(*args)
     try:
         out, _ = proc.communicate(timeout=timeout)
     finally:
@@ -136,10 +141,8 @@ def test_replay_remap_and_topic_selection(bag):
 def test_loop_until_sigint_exits_0(bag):
     import signal
     listener = Listener(['pose_command'])
-    cmd = [sys.executable, '-m', 'cdpm_twin.nodes.replay', bag, '--rate', '10', '--loop',
-           '--wait-subscribers', '1', '--wait-timeout', '20']
-    proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=os.environ.copy(),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = start_replay(bag, '--rate', '10', '--loop', '--wait-subscribers', '1',
+                        '--wait-timeout', '20')
     try:
         deadline = time.monotonic() + 30
         while len(listener.got['pose_command']) < 300 and time.monotonic() < deadline:

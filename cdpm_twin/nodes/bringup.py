@@ -21,8 +21,10 @@ running meanwhile and afterwards. Every exit is one line with the exit code.
 `--params-file overrides.yaml`; a `-p key:=value` reaches every node, and every node refuses
 a key it does not know: keys for some nodes go in a shared `/**` file, params/suite.yaml).
 SIGINT/SIGTERM stop the children in reverse order (the recorder last, so that it closes its
-bag with everything the others published).
-The environment is inherited; ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
+bag with everything the others published); each child runs in its own process group, so a
+Ctrl-C reaches bringup only, which then stops them in that order.
+Processes are started and stopped by nodes/processes.py (shared with the bench and the
+tests): the environment is inherited; ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
 The monitor is a managed node; bringup leaves its `autostart` true (configured and active as
 soon as it has started: msg_docs/safety_monitor.md, lifecycle).
 """
@@ -37,6 +39,8 @@ import sys
 import time
 
 from ..model.manipulator import package_share_path
+from . import processes
+from .processes import node_command
 
 SUITE_NODES = ('recorder', 'safety_monitor', 'kinematics_node')   # start order
 COMPOSED_SUITE = ('recorder', 'twin_container')
@@ -67,21 +71,6 @@ def commissioning_parameters(pose, state_file: str) -> dict:
             'state_file': state_file}
 
 
-def node_command(node: str, params_file=None, extra_parameters: dict | None = None,
-                 ros_args=(), args=()) -> list[str]:
-    """The command line that runs one of the package's nodes with the venv's python;
-    params_file: one path, or a list of them (twin_container takes both nodes' files);
-    ros_args: more ROS arguments after the files (a user's, passed through), then the
-    `-p` of extra_parameters; args: the node's own arguments, before `--ros-args`."""
-    cmd = [sys.executable, '-m', f'cdpm_twin.nodes.{node}', *args, '--ros-args']
-    for path in ([params_file] if isinstance(params_file, str) else params_file or []):
-        cmd += ['--params-file', path]
-    cmd += list(ros_args)
-    for key, value in (extra_parameters or {}).items():
-        cmd += ['-p', f'{key}:={value}']
-    return cmd
-
-
 def ros_arguments(argv) -> list[str]:
     """The ROS arguments of a command line: what stands in its `--ros-args ... [--]` blocks."""
     out, inside = [], False
@@ -99,35 +88,15 @@ def start_node(node: str, params_file=None, extra_parameters: dict | None = None
                log_path: str | None = None, env: dict | None = None, ros_args=(),
                args=()) -> NodeProcess:
     """Start one node (or the twin_container) as a subprocess (stdout/stderr to log_path,
-    or inherited)."""
-    environment = dict(os.environ if env is None else env)
-    environment.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    repo_root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    # `python -m cdpm_twin...` must import this very package, installed or from the source tree
-    environment['PYTHONPATH'] = os.pathsep.join(
-        p for p in (repo_root, environment.get('PYTHONPATH', '')) if p)
-    stream = open(log_path, 'ab') if log_path else None
-    process = subprocess.Popen(node_command(node, params_file, extra_parameters, ros_args, args),
-                               env=environment, stdout=stream,
-                               stderr=subprocess.STDOUT if stream else None)
-    if stream:
-        stream.close()
+    or inherited), in its own process group (nodes/processes.py)."""
+    process = processes.start(node_command(node, params_file, extra_parameters, ros_args, args),
+                              log_path, env=processes.node_environment(env))
     return NodeProcess(node, process)
 
 
 def stop_nodes(nodes: list[NodeProcess], timeout_s: float = 10.0) -> dict[str, int]:
     """SIGINT each node (in the given order), wait, SIGKILL what does not stop; exit codes."""
-    codes = {}
-    for node in nodes:
-        if node.alive:
-            node.process.send_signal(signal.SIGINT)
-            try:
-                node.process.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                node.process.kill()
-                node.process.wait()
-        codes[node.name] = node.process.returncode
-    return codes
+    return {node.name: processes.stop(node.process, timeout_s) for node in nodes}
 
 
 @dataclasses.dataclass

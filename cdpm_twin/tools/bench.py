@@ -63,6 +63,8 @@ import time
 
 import numpy as np
 
+from ..nodes import processes
+
 SAFE_POSE = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 3.0])
 ROWS = ('1', '2', '3', '4', '5', '6', '7')
 TITLES = {
@@ -681,31 +683,34 @@ def row6(ctx) -> dict:
 # Rows 4, 5: processes over DDS
 
 class Processes:
-    """Subprocesses of one scenario, each with its log file; stopped by pid on exit."""
+    """Subprocesses of one scenario, each with its log file; stopped by pid on exit. Started
+    and stopped by the package's one spawner (cdpm_twin/nodes/processes.py)."""
 
     def __init__(self, workdir: str, domain: int):
         self.workdir = workdir
-        self.env = dict(os.environ)
-        self.env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-        self.env['ROS_DOMAIN_ID'] = str(domain)
-        self.env.setdefault('ROS_LOG_DIR', os.path.join(workdir, 'ros_log'))
-        path = self.env.get('PYTHONPATH', '')
-        if PACKAGE_ROOT not in path.split(os.pathsep):
-            self.env['PYTHONPATH'] = os.pathsep.join(p for p in (PACKAGE_ROOT, path) if p)
-        prefix = self.env.get('AMENT_PREFIX_PATH', '')
+        prefix = os.environ.get('AMENT_PREFIX_PATH', '')
+        extra = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST',
+                 'ROS_LOG_DIR': os.environ.get('ROS_LOG_DIR', os.path.join(workdir, 'ros_log'))}
         if sys.prefix not in prefix.split(os.pathsep):
-            self.env['AMENT_PREFIX_PATH'] = os.pathsep.join(p for p in (sys.prefix, prefix) if p)
+            extra['AMENT_PREFIX_PATH'] = os.pathsep.join(p for p in (sys.prefix, prefix) if p)
+        self.env = processes.node_environment(domain_id=domain, extra=extra)
         self.procs = []
 
     def start(self, name: str, args: list, stdin=False) -> subprocess.Popen:
-        log = open(os.path.join(self.workdir, f'{name}.log'), 'w', encoding='utf-8')
-        proc = subprocess.Popen([sys.executable] + args, env=self.env, cwd=self.workdir,
-                                stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
-                                stdout=subprocess.PIPE, stderr=log, text=True)
+        """`python *args` with its stdout piped (the scenario reads it) and its stderr in
+        <workdir>/<name>.log."""
+        proc = processes.start([sys.executable] + args, os.path.join(self.workdir, f'{name}.log'),
+                               env=self.env, cwd=self.workdir, stdout=subprocess.PIPE,
+                               stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+                               log_mode='w', text=True)
         proc.bench_name = name
-        proc.bench_log = log
         self.procs.append(proc)
         return proc
+
+    def start_node(self, node: str, ros_args=(), args=()) -> subprocess.Popen:
+        """One of the package's nodes (processes.node_command), named after it."""
+        return self.start(node, processes.node_command(node, ros_args=ros_args,
+                                                       args=args)[1:])
 
     def log_tail(self, name: str, lines: int = 5) -> str:
         try:
@@ -715,13 +720,7 @@ class Processes:
             return ''
 
     def stop(self, proc: subprocess.Popen, timeout: float = 10.0) -> None:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+        processes.stop(proc, timeout)
 
     def stop_all(self) -> None:
         """SIGINT to every process still running, then wait for each (kill after 10 s)."""
@@ -730,8 +729,6 @@ class Processes:
                 proc.send_signal(signal.SIGINT)
         for proc in reversed(self.procs):
             self.stop(proc)
-            if not proc.bench_log.closed:
-                proc.bench_log.close()
 
 
 def _wait_line(proc: subprocess.Popen, expected: str, timeout: float) -> bool:
@@ -825,20 +822,19 @@ class LatencyScenario:
         elif self.kind == 'twin_composed':     # both nodes in one process
             # the monitor's own keys by --node-param: a -p reaches every node in the process,
             # and the kinematics node refuses a key it does not know
-            procs.start('twin_container', ['-m', 'cdpm_twin.nodes.twin_container']
-                        + [w for pair in monitor_only
-                           for w in ('--node-param', f'safety_monitor:{pair}')]
-                        + ['--ros-args'] + params['kinematics_node']
-                        + params['safety_monitor'])
+            procs.start_node('twin_container',
+                             params['kinematics_node'] + params['safety_monitor'],
+                             [w for pair in monitor_only
+                              for w in ('--node-param', f'safety_monitor:{pair}')])
         elif self.kind in ('twin', 'twin_recorded'):
             for node, args in (('kinematics_node', params['kinematics_node']),
                                ('safety_monitor', monitor_args)):
-                procs.start(node, ['-m', f'cdpm_twin.nodes.{node}', '--ros-args'] + args)
+                procs.start_node(node, args)
             if self.kind == 'twin_recorded':
                 # every twin topic subscribed: the lazy outputs (candidates, clearances) are
                 # built too, and a recorder process takes its share of the cores
-                procs.start('recorder', ['-m', 'cdpm_twin.nodes.recorder', '--ros-args', '-p',
-                                         f'output_dir:={os.path.join(self.workdir, "bag")}'])
+                procs.start_node('recorder',
+                                 ['-p', f'output_dir:={os.path.join(self.workdir, "bag")}'])
         self.source = procs.start('source', relay + ['source', '--topic', source_topic,
                                                      '--rate', str(self.rate_hz), '--duration',
                                                      str(self.seconds), '--out',
@@ -1139,8 +1135,7 @@ def row5(ctx) -> dict:
         bag = os.path.join(workdir, 'bag')
         sent_file = os.path.join(workdir, 'sent.json')
         try:
-            recorder = procs.start('recorder', ['-m', 'cdpm_twin.nodes.recorder', '--ros-args',
-                                                '-p', f'output_dir:={bag}'])
+            recorder = procs.start_node('recorder', ['-p', f'output_dir:={bag}'])
             source = procs.start('topics', relay + ['topics', '--rate', '1000', '--duration',
                                                     str(s.recorder_seconds), '--out',
                                                     sent_file])
