@@ -120,3 +120,22 @@ def test_every_node_ignores_an_unknown_key_of_a_shared_section(tmp_path, request
     finally:
         for proc in procs.values():
             stop(proc)
+
+
+@pytest.mark.ros
+def test_kinematics_node_refuses_a_safety_file_without_the_monitors_section(tmp_path):
+    """The kinematics node reads the monitor's thresholds from the monitor's file as the
+    monitor would (file_parameters); a file that gives the monitor nothing stops it, naming
+    the parameter, instead of leaving the default thresholds."""
+    from cdpm_twin.nodes.processes import node_command, start
+    from live_helpers import read_log
+    other = tmp_path / 'not_the_monitors.yaml'
+    other.write_text('/**/recorder:\n  ros__parameters:\n    clearance_min_m: 0.5\n')
+    proc = start(node_command('kinematics_node', extra_parameters={
+        'safety_params_file': str(other)}), str(tmp_path / 'kinematics.log'), cwd=tmp_path,
+        log_mode='w')
+    proc.wait(90)
+    log = read_log(proc)
+    assert proc.returncode == 2, log
+    assert "parameter 'safety_params_file'" in log and 'no parameters for /safety_monitor' \
+        in log, log

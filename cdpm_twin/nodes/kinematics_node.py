@@ -190,7 +190,11 @@ class KinematicsNode(Node):
         path = path or package_share_path('params', 'safety_monitor.yaml')
         monitor = self.get_namespace().rstrip('/') + '/' + MONITOR_NODE_NAME
         try:
-            return thresholds_from_parameters(file_parameters(path, monitor), path)
+            given = file_parameters(path, monitor)
+            if not given:
+                # a file keyed for another node would silently leave the default thresholds
+                raise ValueError(f'{path} has no parameters for {monitor}')
+            return thresholds_from_parameters(given, path)
         except (OSError, ValueError) as error:
             raise StartupError(f"parameter 'safety_params_file': {error}") from None
 
