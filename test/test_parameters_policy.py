@@ -106,16 +106,20 @@ def test_every_node_ignores_an_unknown_key_of_a_shared_section(tmp_path, request
     from live_helpers import NODE_START_TIMEOUT_S, read_log, wait_until
     from cdpm_twin.nodes.processes import stop
     procs = _start_every_node(tmp_path, per_test_domain(request.node.name), lambda _: '/**')
+    ignored = 'ignored 1 key(s) of a shared (wildcard) parameter section'
+    # the line once per node (twin_container: its two nodes)
+    expected = {node: 2 if node == 'twin_container' else 1 for node in procs}
     try:
         for node, proc in procs.items():
-            wait_until(lambda: 'no_such_key' in read_log(proc) or proc.poll() is not None,
+            wait_until(lambda: read_log(proc).count(ignored) >= expected[node]
+                       or proc.poll() is not None,
                        NODE_START_TIMEOUT_S, 0.1, f'{node} to read its parameters')
             assert proc.poll() in (None, 0), f'{node}: {read_log(proc)}'
         for node, proc in procs.items():
             code = stop(proc, 30.0)
             log = read_log(proc)
             assert code == 0, f'{node}: {log}'
-            assert 'ignored 1 key(s) of a shared (wildcard) parameter section' in log, log
+            assert log.count(ignored) == expected[node], f'{node}: {log}'
             assert 'no_such_key' in log and 'Traceback' not in log, f'{node}: {log}'
     finally:
         for proc in procs.values():

@@ -171,8 +171,9 @@ class KinematicsNode(Node):
             raise StartupError("parameter 'frame_id': must not be empty")
         self._diagnostics_period_s = values['diagnostics_period_s']
         self._stroke_resolution = values['stroke_resolution']
+        # (the first table checked the unknown keys, these among the known)
         stroke = declare_table(self, stroke_parameters(self._manipulator),
-                               runtime=('default_stroke_m',), also_known=PARAMETERS)
+                               runtime=('default_stroke_m',), check_unknown=False)
         self._max_stroke_step_m = stroke['max_stroke_step_m']
         self._thresholds = self._monitor_thresholds(values['safety_params_file'])
         # the candidates' figures (lengths, tensions, zeta_9) with the compiled check: ~10 us;

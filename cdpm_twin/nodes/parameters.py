@@ -10,7 +10,8 @@ key) on a key the table does not know (rclpy would ignore a misspelt override, w
 silently keep its default), a non-finite float, an integer given for a float, a string not
 among its allowed values, and anything rclpy refuses (a value out of range, a wrong type).
 A node whose defaults depend on another parameter (the kinematics node's stroke range on its
-manipulator) declares two tables, each naming the other's keys in `also_known`.
+manipulator) declares two tables: the first names the second's keys in `also_known`, the
+second is declared with `check_unknown=False`.
 
 Unknown keys and shared files (`check_unknown_overrides`, used by every node): a key this
 node does not know stops start-up when it was meant for this node — from a section of a
@@ -171,11 +172,14 @@ def _flat_items(tree: dict, prefix: str = '') -> dict:
     return out
 
 
-def declare_table(node, table: dict, runtime=frozenset(), also_known=()) -> dict:
+def declare_table(node, table: dict, runtime=frozenset(), also_known=(),
+                  check_unknown: bool = True) -> dict:
     """Declare every parameter of `table` on `node`; name -> value. `also_known`: keys the
-    node declares itself (not refused as unknown)."""
+    node declares itself (not refused as unknown); check_unknown false: the node's first
+    table checked them already (with this table's keys in its also_known)."""
     overrides = getattr(node, '_parameter_overrides', {})
-    check_unknown_overrides(node, [*table, *also_known])
+    if check_unknown:
+        check_unknown_overrides(node, [*table, *also_known])
     values = {}
     for name, (default, description, bounds) in table.items():
         descriptor = ParameterDescriptor(description=description,
