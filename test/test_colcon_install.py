@@ -1,7 +1,7 @@
 """`colcon build` installs every executable where `ros2 run` looks, and each one starts.
 
 The install in its new prefix shares the numba cache that the set-up filled for the source
-tree (`model.numba_cache` keys it on the sources, not on their path): the monitor started from
+tree (`kernels.numba_cache` keys it on the sources, not on their path): the monitor started from
 it reports ready and approves a command within seconds; the times are printed (a benchmark
 figure, not asserted). With an empty cache the monitor comes up at once, says on /diagnostics
 and in its verdicts that it is compiling, approves nothing meanwhile, then approves.

@@ -1,6 +1,6 @@
 """What one square root and one division cost on this machine, vectorised (bench row 2).
 
-The batched check (model.batch_check) is bound by its square roots and divisions: a pose
+The batched check (kernels.batch_check) is bound by its square roots and divisions: a pose
 takes >= 317 square roots and >= 230 divisions (README, Benchmarks). This module measures
 their price in the same kind of code the kernel is: a numba loop that LLVM vectorises
 (error_model='numpy', no fastmath), over a cache-resident array, best of several passes,

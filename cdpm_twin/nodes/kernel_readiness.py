@@ -1,6 +1,6 @@
 """A node's numba kernels: loaded from the cache before the node works, or compiled while it runs.
 
-With the kernels in the cache (`model.numba_cache`: keyed on the sources, so any clone or
+With the kernels in the cache (`kernels.numba_cache`: keyed on the sources, so any clone or
 install of the same code shares it) loading takes about a second and happens in the node's
 constructor: the node is ready when it appears. With a cold cache (first start of these
 sources on a machine) the compile takes about a minute; the node then comes up at once,

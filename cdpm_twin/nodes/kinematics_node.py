@@ -4,7 +4,7 @@ Subscribes `pose_command` (sensor_msgs/JointState, 7-DOF) and `pose_command_6dof
 (geometry_msgs/PoseStamped, 6-DOF). A 6-DOF command's stroke s23 is resolved automatically
 (`stroke_resolution: automatic`, the default): the stroke within the range and within
 `max_stroke_step_m` of the previous command's that maximises the safety margin of
-`cdpm_twin.model.redundancy`; with `stroke_resolution: hold` it is the last valid command's
+`cdpm_twin.analyses.redundancy`; with `stroke_resolution: hold` it is the last valid command's
 stroke, else the parameter `default_stroke_m`. A valid command is published, with the
 command's stamp, as
 `pose_to_check` (the resolved 7-DOF pose, for the safety monitor) and as `candidate_setpoints`
@@ -38,9 +38,9 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
-from ..model.redundancy import resolve_stroke
-from ..model import fast_check
-from ..model.fast_check import FastChecker
+from ..analyses.redundancy import resolve_stroke
+from ..kernels import fast_check
+from ..kernels.fast_check import FastChecker
 from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .gate_state import GATE_STATE_QOS, GATE_STATE_TOPIC
