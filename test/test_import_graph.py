@@ -12,17 +12,6 @@ import cdpm_twin
 PACKAGE_DIR = os.path.dirname(os.path.abspath(cdpm_twin.__file__))
 PACKAGE = 'cdpm_twin'
 
-# Circles in files this branch may not edit (other branches own them), each with its way out.
-# Only these are allowed, and only while they exist (test_known_circles_still_exist).
-KNOWN_CIRCLES = {
-    ('cdpm_twin.nodes.node_runner', 'cdpm_twin.nodes.parameters'):
-        'node_runner.spin_nodes imports parameters.set_process_arguments, parameters imports '
-        'node_runner.StartupError: StartupError into a module of its own',
-    ('cdpm_twin.bench.suite', 'cdpm_twin.bench.distributed'):
-        'suite.main dispatches to distributed.main (`cdpm-twin bench distributed`), distributed '
-        'imports suite.machine_info: machine_info into a module of its own',
-}
-
 
 def _module_files(root: str) -> dict:
     """Dotted module name -> file, for every .py under the package (packages as __init__)."""
@@ -135,13 +124,5 @@ def test_a_circle_is_found(tmp_path):
 
 
 def test_no_import_circle():
-    known = {frozenset(c) for c in KNOWN_CIRCLES}
-    cycles = [c for c in find_cycles(import_graph()) if frozenset(c) not in known]
+    cycles = find_cycles(import_graph())
     assert cycles == [], f'import circles among cdpm_twin modules: {cycles}'
-
-
-def test_known_circles_still_exist():
-    """An allowance goes when its circle does."""
-    cycles = {frozenset(c) for c in find_cycles(import_graph())}
-    gone = [c for c in KNOWN_CIRCLES if frozenset(c) not in cycles]
-    assert gone == [], f'circles fixed, drop them from KNOWN_CIRCLES: {gone}'

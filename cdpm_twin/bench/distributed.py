@@ -28,7 +28,7 @@ from ..model.manipulator import thesis_manipulator
 from ..model.safety import SafetyThresholds
 from ..studies import dask_runner
 from ..studies.sweep_chunks import DEFAULT_CHUNK_POSES, SweepSpec, run_serial
-from .suite import machine_info
+from .machine import machine_info
 
 FIELDS = ('all_orientation_bits', 'orientations_passing', 'pose_counts', 'stroke_bits')
 

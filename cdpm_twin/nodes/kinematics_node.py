@@ -45,8 +45,8 @@ from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .gate_state import GATE_STATE_QOS, GATE_STATE_TOPIC
 from .kernel_readiness import KernelReadiness
-from .parameters import declare_table, file_parameters
-from .node_runner import StartupError, spin_node
+from .parameters import StartupError, declare_table, file_parameters
+from .node_runner import spin_node
 from .messages import (REJECTION_TOPIC, MalformedCommand, PoseCommand, error_stamp,
                        parse_pose_joint_state, parse_pose_stamped, pose_message,
                        rejection_notice, screen_joint_state, screen_pose_stamped,

@@ -29,13 +29,11 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
 
+from .parameters import StartupError, set_process_arguments
+
 # One spin slice of the main loop [s]: bounds how long an idle process takes to stop
 SPIN_SLICE_S = 0.1
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-class StartupError(Exception):
-    """A parameter that stops start-up; the message names the key."""
 
 
 class _Stopped(BaseException):
@@ -142,7 +140,6 @@ def _run(node_classes, name: str, args, body) -> int:
     rclpy.init, the stop signals, building the nodes (StartupError: exit 2), and after the
     body, destroying the nodes and shutting the context down (exit 0)."""
     use_participant_profile()
-    from .parameters import set_process_arguments
     set_process_arguments(args)    # whose --params-file sections are the nodes' own
     stop = _StopSignals()
     try:

@@ -41,9 +41,12 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 
-from .node_runner import StartupError
 
 # keys rclpy itself declares on every node
+class StartupError(Exception):
+    """A parameter that stops start-up; the message names the key (node_runner: exit 2)."""
+
+
 ALWAYS_KNOWN = frozenset({'use_sim_time', 'start_type_description_service'})
 # ros2 launch writes a node's own <param> entries to a temporary file keyed /** (launch_ros)
 LAUNCH_PARAMS_PREFIX = 'launch_params_'

@@ -29,8 +29,8 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSPro
 from cdpm_twin.bag_io.qos import make_qos
 from cdpm_twin.bag_io.reader import message_class
 from cdpm_twin.bag_io.writer import BagExistsError, BagWriter
-from .node_runner import StartupError, spin_node
-from .parameters import declare_table, file_parameters
+from .node_runner import spin_node
+from .parameters import StartupError, declare_table, file_parameters
 
 #: Every topic of the twin's contract (root namespace).
 DEFAULT_TOPICS = [

@@ -63,8 +63,8 @@ from .kernel_readiness import KernelReadiness
 from .markers import safety_markers
 from .monitor_outputs import (diagnostic_status, hold_message, key_values, trajectory_message,
                               verdict_values)
-from .parameters import declare_table
-from .node_runner import StartupError, spin_node
+from .parameters import StartupError, declare_table
+from .node_runner import spin_node
 from .publisher_watch import PublisherWatch
 from .messages import (REJECTION_TOPIC, MalformedCommand, actuator_names, client_text,
                        error_stamp, notice_stamp, parse_pose_joint_state, parse_rejection_notice,

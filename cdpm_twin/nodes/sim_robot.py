@@ -42,8 +42,8 @@ from ..model.actuators import ActuatorFollower, centre_pose
 from ..model.kinematics import inverse_kinematics
 from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from .messages import actuator_names, parse_setpoints
-from .parameters import declare_table
-from .node_runner import StartupError, spin_node
+from .parameters import StartupError, declare_table
+from .node_runner import spin_node
 
 NODE_NAME = 'sim_robot'
 MEASURED_TOPIC = 'measured_joint_states'

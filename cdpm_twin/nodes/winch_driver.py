@@ -48,8 +48,8 @@ from sensor_msgs.msg import JointState
 from .gate_state import (FOLLOW_STATES, GATE_STATE_PERIOD_S, GATE_STATE_QOS, GATE_STATE_TOPIC,
                          GateStateError, gid_hex, parse_gate_state)
 from .messages import actuator_names, parse_setpoints
-from .parameters import declare_table
-from .node_runner import StartupError, spin_node
+from .parameters import StartupError, declare_table
+from .node_runner import spin_node
 from .winch_guard import GraphView, WinchGuard
 
 NODE_NAME = 'winch_driver'
