@@ -148,9 +148,11 @@ def test_bringup_starts_the_whole_suite_and_stops_it_cleanly(install, tmp_path, 
     assert (tmp_path / 'bag' / 'metadata.yaml').exists()
 
 
-def _installed_digest(env, cwd, module):
-    code = (f'from cdpm_twin.model import {module}, numba_cache\n'
-            f'print({module}.__file__, numba_cache.source_digest({module}.__file__))')
+def _installed_digest(env, cwd, module: str):
+    """(file, source digest) of the dotted module `module` as the install imports it."""
+    code = (f'import importlib\nfrom cdpm_twin.kernels import numba_cache\n'
+            f'm = importlib.import_module({module!r})\n'
+            'print(m.__file__, numba_cache.source_digest(m.__file__))')
     return subprocess.run([sys.executable, '-c', code], env=env, cwd=cwd, capture_output=True,
                           text=True, check=True, timeout=60).stdout.split()
 
@@ -160,7 +162,7 @@ def test_install_shares_the_source_trees_kernel_cache(install):
     from cdpm_twin.kernels import fast_check, numba_cache
     work, env = install
     for module in (fast_check, motion):
-        path, digest = _installed_digest(env, work, module.__name__.rsplit('.', 1)[1])
+        path, digest = _installed_digest(env, work, module.__name__)
         assert path.startswith(str(work / 'install')), path
         assert digest == numba_cache.source_digest(module.__file__)
 
