@@ -1,126 +1,13 @@
 """Motion checks between commands: no tunnelling.
 
-A command moves the manipulator from the last approved pose X0 to a new pose X1. Checking X1
-alone misses everything that happens in between (thesis chapter 5, "tunnelling": two cables
-that pass through each other between two steps). `check_motion` checks the whole straight-line
-motion in pose space
-
-    X(t) = (1 - t) X0 + t X1,    t in [0, 1]
-
-(X = [x, y, z, phi_x, phi_y, phi_z, s23], m and rad, `pose`; all points and vectors in the
-world frame CS1) against every criterion of `safety.check_poses` that can change along it,
-and reports the first t at which one fails.
-
-Guarantee (tolerance `tol`, default 1e-6)
------------------------------------------
-For the criteria limit (cable lengths, stroke), collision, jacobian_singular and
-force_closure_singular, with f(t) a figure minus its threshold (each pair's clearance
-eps - clearance_min_m [m]; sigma_min(J) - sigma_min_threshold; force-closure margin -
-force_closure_margin_min; L_i - cable_length_min and cable_length_max - L_i [m]), failing
-exactly as in `check_poses` (f <= 0; f < 0 for the limits):
-
-* SAFE IS PROVEN. `safe=True` means that every criterion holds at EVERY t in [0, 1], not just
-  at samples: [0, 1] is covered by intervals on each of which a rigorous bound (below) proves
-  f > 0. There is no tolerance on this side: a motion that crosses a threshold by any amount
-  is never passed.
-* VETOES ARE TIGHT. A motion is vetoed only where a figure is found failing, or within `tol`
-  of its threshold at some evaluated t (value units: m for clearances and lengths,
-  dimensionless for sigma_min and the margin). A motion whose figures all stay above their
-  thresholds by more than tol is never vetoed (short of the evaluation `budget`, below).
-* THE FIRST FAILURE IS LOCATED. A veto with `located=True` comes with first_failure_t at which
-  X(first_failure_t) itself fails the criterion (as `check_poses` says, up to the rounding of
-  the figure: when the refinement lands on the crossing itself, numpy and numba may disagree on
-  the sign of a figure of ~1e-15), and every criterion is
-  proven on [0, certified_t), with first_failure_t - certified_t <= tol / max_j |X1_j - X0_j|:
-  the reported pose is within tol (m or rad, in every pose coordinate) of the true first
-  failure. The bracket is then shrunk by regula falsi (Illinois) to 1e-3 of that, so the
-  reported pose is in practice within ~1e-9 of the crossing. `located=False`: the motion came
-  within tol of a threshold at first_failure_t but no crossing was bracketed close behind it
-  (a grazing motion, after 400 locating iterations), or a figure used up its `budget`
-  (default 20000 evaluations; only a motion that stays within ~1e-5 of a threshold over a
-  long stretch comes near it) - vetoed all the same.
-The guarantee holds in exact arithmetic on the evaluated figures; floating-point rounding of
-the figures (about 1e-14 m for clearances, 1e-13 for the margin and sigma_min) is far below
-any meaningful tolerance. Thresholds must lie above that noise: `statics.force_closure`
-reports margins within 1e-12 cond(A) of 0 as 0, and rows of the null-space basis below 1e-10
-as zero rows.
-
-NOT covered between the end poses: wrench feasibility (tensions within [tension_min,
-tension_max] that balance the load). It has no continuous figure to bound; the numpy path
-checks it at the end pose through `check_poses` (the start pose was approved before), the
-compiled path not at all. A force-closed motion can resist any wrench with positive tensions,
-but the tension bounds are only checked at the end - on the force-closure test step of
-test/test_motion.py the tensions become infeasible at t = 0.16, before closure is lost at
-t = 0.2045.
-
-Method: conservative advancement
---------------------------------
-Each figure f_j has its own parameter t_j. From a t with f_j(t) > 0 two certified steps are
-computed, h_fwd and h_bwd, with f_j > 0 on (t - h_bwd, t + h_fwd); t_j advances by h_fwd and
-f_j is re-evaluated, until t_j passes 1 - h_bwd(1) (the end pose's own certified
-neighbourhood: a 1 kHz step is usually proven by the two end evaluations alone). When
-f_j(t_j) <= tol and h_fwd < tau (tau = tol / max|X1 - X0|), each iteration also probes
-t_j + tau; a failing probe brackets the first failure within tau of the proven t_j. All
-figures run independently - numpy: the 84 pairs and the other 18 figures advance together,
-each with its own t, masked; numba: one after another - and once one has failed at t_f the
-others need only be proven up to t_f.
-
-Rate bounds (uniform over the step, per unit of t):
-* Angular velocity. omega = e_x phi_x' + Rx e_y phi_y' + Rx Ry e_z phi_z' (R = Rx Ry Rz); the
-  three axes are orthogonal except e_x . Rx Ry e_z = sin(phi_y), so
-  |omega|^2 = |dphi|^2 + 2 sin(phi_y) dphi_x dphi_z <= |dphi|^2 + 2 S |dphi_x dphi_z| =: w^2,
-  S = min(1, max(|phi_y0|, |phi_y1|)) (phi_y is linear in t and |sin a| <= |a|);
-  |d omega/dt| <= |dphi_x dphi_y| + |dphi_z| sqrt(dphi_x^2 + dphi_y^2) =: w1.
-* Points. A_i is fixed; B_i = O2 + R b2_i(s23): |dB_i/dt| <= |dp| + w b_i,max + |ds23| [body
-  3], b_i,max = max over the step of |b2_i(s23)| (convex in s23: the larger end value);
-  |d2B_i/dt2| <= w1 b_max + w |db_i/dt| + w |ds23| [body 3]. O2: |dp|; column end
-  O2 + c_l R u23: |dp| + w c_l.
-* Collision. A point of a segment is a convex combination of its endpoints, so it moves by at
-  most the larger endpoint displacement; the distance of two segments is therefore Lipschitz
-  with constant V_pair = (max endpoint speed of segment 1) + (max endpoint speed of segment 2)
-  and h = f / V_pair. Cable lengths: |dL_i/dt| <= |dB_i/dt|, h = f / |dB_i/dt|.
-* Unit vectors (for J and A). u_i = c_i / L_i, c_i = A_i - B_i: |du/dt| <= |c'| / L,
-  |d2u/dt2| <= |c''| / L + 3 |c'|^2 / L^2, with L >= 0.9 L_i(t) since the matrix criteria's
-  steps are capped at 0.1 min_i L_i / |dB_i/dt|. b_i x u_i, u_i . R u23 likewise (product
-  rule, |d(R u23)/dt| <= w, |d2(R u23)/dt2| <= w1 + w^2). Summing the rows gives bounds
-  a1, a2 on ||dJ/dt||_F, ||d2J/dt2||_F and likewise for A = -[u_i; b_i x u_i].
-* Jacobian singularity. First order (Weyl): |sigma_min(J(t')) - sigma_min(J(t))| <=
-  ||J(t') - J(t)||_2 <= a1 |t' - t|, h = f / a1. Second order, on lambda = sigma_min^2, the
-  smallest eigenvalue of H = J^T J: d lambda/dt = 2 sigma u^T J' v exactly at t (J' from the
-  analytic rates), and d2 lambda/dt2 >= -||H''|| - 2 ||H'||^2 / gap(H) wherever lambda is
-  simple, with ||H'|| <= 2 ||J|| a1, ||H''|| <= 2 ||J|| a2 + 2 a1^2 and gap(H) >= (sigma_2 - x)^2
-  - (sigma_1 + x)^2 on the interval (x = a1 h, Weyl). The step is the larger of the two.
-* Force closure. With a1 >= ||dA/dt||_F and s = sigma_6(A(t)), on [t, t + h] (x = a1 h):
-  sigma_6 stays >= s - x (Weyl); the null space basis can be transported as
-  dN/dt = -A^+ (dA/dt) N (it stays orthonormal and in null(A)), so each row moves by at most
-  x / (s - x) and keeps |n_k| >= nu - x / (s - x), nu = min_k |n_k|; its direction turns by
-  at most D = x / ((s - x)(nu - x / (s - x))). The margin max_|l|=1 min_k n_k/|n_k| . l
-  changes by at most the largest change of a row direction (compare the old optimal l against
-  the new rows) and does not depend on the basis, so D < f is enough:
-  x < f nu s / (1 + f (1 + nu)); also x < (s - 1e-9 sigma_1) / (1 + 1e-9), so the numerical
-  rank stays 6. Second order (m = 8): with l* the current optimum, fixed in the transported
-  basis, margin(t') >= min_k g_k(t'), g_k = n_k / |n_k| . l*; dg_k/dt is exact at t (from
-  dN/dt), and |d2g_k/dt2| <= |n_k''| / |n_k| + 3 |n_k'|^2 / |n_k|^2 with ||N''|| <=
-  3 a1^2 / s^2 + a2 / s (using ||d(A^+)/dt|| <= 2 a1 / s^2). Again the larger step is used.
-  The second-order steps make the advancement converge like Newton's method on a transversal
-  crossing, where the first-order bounds alone are up to ~350 times the actual slope.
-* Stroke: linear in t; its first exit is computed in closed form.
-The bounds are tested in test/test_motion.py: against finite differences, and as certified
-steps against dense sampling around random poses with thresholds just below the figures.
-
-Speed (2-core machine, loaded; medians; a 1 kHz step of 1 mm / 1 mrad)
----------------------------------------------------------------------
-`MotionChecker.check` (numba; keeps the last approved pose's figures, evaluates one new
-pose): ~33 us, 1 evaluation; `check_motion(compiled=True)`: ~70 us, 2 evaluations; the compiled
-evaluation of one pose (all 84 clearances, sigma_min(J), the margin): ~20 us. numpy path:
-`check_motion(report=False)` ~1.2-1.7 ms, with the end-pose `check_poses` report ~2.3-2.9 ms,
-against ~1.0 ms for `check_poses` of one pose. A vetoing step costs more: tens of
-evaluations to locate the crossing (~0.2 ms compiled). The first compiled call compiles the
-kernels (~10-15 s).
-
-Offline: `first_contact_along_path` finds the first contact along a whole trajectory (n, 7),
-between poses and not only at them; `first_contact_summary` gives it as a JSON-ready dict for
-the simulate command.
+Checking the commanded pose X1 alone misses two cables passing through each other between two
+steps (thesis chapter 5). `check_motion` checks the whole straight line X(t) = (1 - t) X0 + t X1,
+t in [0, 1] (X = [x, y, z, phi_x, phi_y, phi_z, s23], m and rad; points in the world frame CS1)
+against every criterion of `safety.check_poses` that can change along it, by conservative
+advancement, and reports the first t at which one fails; `MotionChecker` is the online form
+that keeps the last approved pose's figures. Guarantee, method and rate bounds: doc/design.md
+§8; timings: doc/benchmarks.md. Offline, `first_contact_along_path` and `first_contact_summary`
+find the first contact along a whole trajectory (n, 7).
 """
 from __future__ import annotations
 

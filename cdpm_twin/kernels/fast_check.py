@@ -1,59 +1,12 @@
-"""The full safety check of `safety.check_poses`, compiled with numba: one pose in a few µs.
+"""The full safety check of `safety.check_poses`, compiled with numba.
 
 `FastChecker(manipulator, thresholds)` computes, for one pose or a batch, every figure of
-`check_poses` (m = 8 cables only), with the same definitions, tolerances and verdicts:
-
-- actuator positions q (9): cable lengths then the stroke s23, m;
-- the clearance of every pair of the collision model (`collision.collision_model` order), m;
-- sigma_min and the condition number of the twist Jacobian J (9 x 7, `jacobian_twist`);
-- the exact force-closure margin (`statics.force_closure`, sector margin) and rank(A);
-- the barycentric tensions (`statics.distribute_tensions`), N, and zeta_9, N;
-- the limit flags, and the verdict bits (bit k set = criterion `safety.CRITERIA[k]` failed).
-
-API: `check(pose) -> FastResult`, `check_batch(poses) -> dict of arrays`, `check_rows(poses)`
-(packed rows), `safe_batch(poses)` (the verdict; per pose below 32 poses it stops at the
-first failed criterion). Pure numpy (`check_poses`) stays
-the reference: test/test_fast_check.py holds the two to 1e-12 on random poses and the thesis
-trajectories.
-
-How the figures are computed (where LAPACK would cost more than the rest of the check, other
-linear algebra with the same result):
-
-- Kinematics, gravity wrenches, zeta_9: the numpy formulas, written out per component.
-- Clearances: a port of `segments.segment_distance_kernel` (same algorithm and operation
-  order, bit-identical results), looped over the pairs in structure-of-arrays form so that
-  LLVM vectorises it. Ported, not imported: numba's on-disk cache only watches this file, so
-  an imported kernel could silently stay stale after an edit of segments.py.
-- One Householder QR of A^T (8 x 6): A^T = Q [R; 0]. The last two columns of Q are an
-  orthonormal basis of null(A) (the sector margin and the tension polygon do not depend on
-  which orthonormal basis), A^+ w = Q1 R^-T w, and sigma(A) = sigma(R). Since
-  J = [[A^T, c], [0, 1]], J is orthogonally equivalent to the 7 x 7 triangle
-  T = [[R, Q1^T c], [0, sqrt(|Q2^T c|^2 + 1)]], so sigma(J) = sigma(T).
-- sigma(T) by one-sided (Hestenes) Jacobi in a parallel (round-robin) pair order. It does not
-  square the condition number as eig(J^T J) would: sigma_min has an absolute error of a few
-  1e-16 sigma_max (relative error ~1e-16 cond(J) near a singularity), the accuracy class of
-  the reference's LAPACK SVD. Measured agreement with numpy: < 4e-15 absolute.
-- rank(A) and the margin's rounding-noise band need sigma_1(A) / sigma_6(A); by interlacing
-  (R is T without its last column) sigma_1(T) / sigma_7(T) bounds it, and R's own Jacobi runs
-  only when that bound leaves the decision open.
-- Tension polygon: the 112 candidate vertices of the 16 half-planes with the tolerances of
-  `statics._barycentric_chunk`, the area centroid (angle sort, shoelace) and one step of
-  iterative refinement, as in numpy.
-
-Not ported: rank(A) < 6, where distribute_tensions switches to its NNLS `closest_to_mid`
-method. Those poses are force-closure singular (margin -1) whatever the tensions, so every
-verdict bit but wrench_infeasible is exact; `check`/`check_batch` take tensions, zeta_9 and
-feasibility of such poses from `check_poses` (flag `reference_fallback`). m != 8 raises
-ValueError.
-
-Batches: `check_rows`/`check_batch`/`safe_batch` run the per-pose kernel in a loop (numba's
-prange over chunks of 256 poses when numba has more than one thread). `kernel='simd'` runs
-the optional kernel of `batch_check` instead, vectorised ACROSS poses (blocks of 16 poses,
-branch-free, same figures to ~1e-15; a pose it cannot prove equal is recomputed here per
-pose, ~1 in 20,000 random poses): ~4x the per-pose loop on one core, for minutes of compile
-on its first use on a machine. The compiled functions are cached on disk, keyed on their
-sources (`numba_cache`); a cold compile of this file's kernels takes ~20-40 s, a cached
-load < 1 s.
+`check_poses` (m = 8 cables only; m, rad and N as there), with the same definitions,
+tolerances and verdicts: `check(pose) -> FastResult`, `check_batch(poses)` (dict of arrays),
+`check_rows(poses)` (packed rows), `safe_batch(poses)` (the verdict); `kernel='simd'` runs the
+optional kernel of `batch_check`. numpy stays the reference (test/test_fast_check.py holds the
+two to 1e-12). How the figures are computed and what is not ported: doc/design.md §7.1;
+timings: doc/benchmarks.md.
 """
 from __future__ import annotations
 
