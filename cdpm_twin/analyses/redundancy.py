@@ -1,39 +1,13 @@
 """Redundancy resolution: choosing the stroke s23 for a 6-DOF pose (automatic stroke).
 
-The manipulator has 7 DOF (x, y, z, phi_x, phi_y, phi_z, s23); a client that commands only the
-6-DOF pose of body 2 leaves s23 free. This module picks s23 within [stroke_min, stroke_max]
-to maximise one safety margin, seen from the safety thresholds (`safety.SafetyThresholds`):
-the normalised distance of each criterion's figure to its threshold,
-
-    margin(s) = min( (eps_min(s)     - clearance_min_m)          / clearance_scale_m,
-                     (fc(s)          - force_closure_margin_min) / force_closure_scale,
-                     (sigma_min(s)   - sigma_min_threshold)      / sigma_min_scale )
-
-eps_min: smallest capsule clearance of the 84 pairs (m); fc: the exact force-closure margin
-(dimensionless, in [-1, 1], `statics.force_closure`); sigma_min: smallest singular value of the
-twist Jacobian J (`kinematics.jacobian_twist`). With the default scales (`MarginScales`) a
-margin of 1 means "0.1 m of clearance, 0.1 of force-closure margin and 0.1 of sigma_min above
-their thresholds, whichever is least". margin(s) > 0 exactly when the pose is free of
-collision and of both singularities.
-
-Wrench feasibility (tensions within [tension_min, tension_max] balance gravity) and the limits
-(cable lengths; the stroke is always searched inside its range) have no continuous figure in
-`SafetyReport`; they are hard constraints: a stroke that fails one is scored
-`min(margin, 0) - 1`, below every admissible stroke. So `score > 0` exactly when
-`check_poses(...).safe`.
-
-Functions:
-- `stroke_margins(report)`: the margin terms of a `SafetyReport` (any batch shape).
-- `resolve_strokes(manip, poses6, ...)`: best stroke for each pose of a batch independently
-  (grid over the window, then batched zoom refinement around the best grid point).
-- `resolve_stroke(manip, pose6, previous_stroke=..., max_stroke_step_m=...)`: one pose, with
-  the window limited to previous_stroke +- max_stroke_step_m: what an online node does per
-  command (greedy, continuous).
-- `resolve_trajectory_strokes(manip, poses, ...)`: every NaN stroke of a trajectory (n, 7).
-  Default `method='plan'`: a dynamic programme over a stroke grid that respects
-  |s_k - s_{k-1}| <= max_stroke_step_m between consecutive poses (including poses whose stroke
-  is given), first minimising the number of unsafe poses, then maximising the sum of the
-  (capped) margins. `method='greedy'` runs `resolve_stroke` pose after pose instead.
+The manipulator has 7 DOF; a client that commands only the 6-DOF pose of body 2 leaves s23
+(m) free. This module picks s23 within [stroke_min, stroke_max] to maximise the normalised
+distance of the clearance, force-closure and sigma_min figures to their safety thresholds;
+the score and its hard constraints are in doc/design.md §10. Entry points:
+`stroke_margins(report)`, `resolve_strokes(manip, poses6, ...)` (each pose independently),
+`resolve_stroke(manip, pose6, previous_stroke=..., max_stroke_step_m=...)` (one pose, what an
+online node does per command) and `resolve_trajectory_strokes(manip, poses, ...)` (every NaN
+stroke of a trajectory (n, 7); `method='plan'` or `'greedy'`).
 """
 from __future__ import annotations
 

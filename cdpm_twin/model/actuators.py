@@ -3,36 +3,9 @@
 `ActuatorFollower` steps the positions q (m) and velocities q dot (m/s) of n independent
 actuators (the 8 winches' cable lengths, then the prismatic stroke s23) toward a target
 position, each with its own speed limit v_max (m/s) and acceleration limit a_max (m/s^2), in
-fixed steps of dt (s).
-
-The law, per actuator, is the discrete-time bang-bang (time-optimal) follower: with the
-position update q' = q + v' dt (v' the new velocity, so v' is exactly the finite difference
-of the positions), the new velocity is the one nearest the fastest *safe* velocity toward the
-target within v +- a_max dt and +- v_max. "Safe" is the largest speed from which braking at
-a_max (in steps of a_max dt) stops the actuator on or before the target:
-
-    v_safe(e) = a_max dt * u,   u = E/(n+1) + n/2,   n = floor((sqrt(8E + 1) - 1) / 2),
-    E = |e| / (a_max dt^2),
-
-the exact inverse of "distance covered by this step plus the whole braking that follows"
-(dt * sum_k max(v - k a_max dt, 0), a triangular number of a_max dt^2 quanta). Consequences:
-- |v| <= v_max and |v' - v| <= a_max dt at every step, always (clamped, not asked for;
-  the acceleration to a relative 1e-9, `ACCEL_ROUNDING`);
-- a move that starts at rest (or anywhere on the braking curve) never overshoots its target:
-  braking by a_max dt per step is always still enough, and the last step lands on the
-  target exactly (it is set to it); then v = 0 and the actuator holds;
-- a target that jumps back toward an actuator moving fast at it cannot be met without
-  overshoot: the follower brakes at a_max and comes back (the only overshoot there is, and
-  no more than the continuous braking distance v^2 / (2 a_max) plus one step v dt);
-- it reaches a rest-to-rest target in the time of the continuous bang-bang profile to within
-  one step (`rest_to_rest_time`).
-
-The setpoint velocity is *not* used as feed-forward: a follower that extrapolated the last
-approved setpoint along its velocity would drive past it when the next command is vetoed
-(after a veto nothing is published: the last approved setpoint stands), into poses the
-safety monitor never checked. Tracking positions only, an actuator never passes the last
-approved setpoint it moves toward from rest. The price is a lag behind a moving target
-(about v^2 / (2 a_max) behind a target moving at v: the distance it needs to stop).
+fixed steps of dt (s), by a discrete-time bang-bang (time-optimal) law that never overshoots
+a target approached from rest; `rest_to_rest_time` gives the continuous profile's time. The
+law, its guarantees and why the setpoint velocity is not fed forward: doc/design.md §12.1.
 """
 from __future__ import annotations
 

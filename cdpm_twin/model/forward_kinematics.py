@@ -1,35 +1,13 @@
 """Forward kinematics: the 7-DOF pose X from measured cable lengths and the measured stroke.
 
-The stroke s23 is measured directly, so it is taken as given; the six platform coordinates
-[x, y, z, phi_x, phi_y, phi_z] (m, rad; CS1, pose conventions of `pose`) are the nonlinear
-least-squares solution of the m cable-length residuals r(X) = l(X) - l_meas (m):
-
-    Gauss-Newton with the analytic Jacobian dl/dX (rows 1..m, columns 1..6 of
-    `kinematics.jacobian_pose`: derivatives with respect to the pose coordinates themselves,
-    Euler angles included, not the twist), the step solved by SVD (which also gives the
-    condition figure sigma_min) and a backtracking line search (the full step first, halved
-    until the sum of squares decreases).
-
-It is warm-started from a given pose (the last one); when none is given, or the warm start
-does not end at a consistent solution, from `fallback_starts` (the frame's centre at three
-heights), keeping the best. Everything is batched over leading poses (`solve_batch`), and
-`forward_kinematics` solves each start with the compiled single-start kernel
-`fk_kernel.solve_one` instead (the same algorithm, held to `solve_batch` at 1e-12 by the
-tests; ~60 us per warm-started call against ~4 ms for the batch of one); `warm_up` compiles or
-loads it.
-
-Nothing is guessed: every result carries a status,
-  'converged'            - the Gauss-Newton step fell below STEP_TOLERANCE and the largest
-                           residual is within the residual tolerance;
-  'inconsistent lengths' - the solver converged, but no pose reproduces the lengths to the
-                           residual tolerance (a slack or mis-zeroed cable, a length no pose
-                           reaches): the residual figures say by how much;
-  'singular'             - converged, but sigma_min of the 8x6 Jacobian is below
-                           SINGULAR_SIGMA_MIN: a direction of the pose is not determined;
-  'did not converge'     - the iteration cap was reached, or no step along the Gauss-Newton
-                           direction reduced the residual (step stagnation);
-  'invalid input'        - wrong count, NaN/inf, a length <= 0, or a stroke outside the
-                           manipulator's range by more than STROKE_RANGE_TOLERANCE_M.
+The stroke s23 is taken as measured; the six platform coordinates [x, y, z, phi_x, phi_y,
+phi_z] (m, rad; CS1, pose conventions of `pose`) are the nonlinear least-squares solution of
+the cable-length residuals r(X) = l(X) - l_meas (m), by Gauss-Newton warm-started from the
+last pose (doc/design.md §11). `forward_kinematics` solves one measurement with the compiled
+kernel `fk_kernel.solve_one`, `solve_batch` is the batched numpy reference, `warm_up` compiles
+or loads the kernel. Nothing is guessed: every result carries a status ('converged',
+'inconsistent lengths', 'singular', 'did not converge', 'invalid input'; see
+`ForwardKinematicsResult`).
 """
 from __future__ import annotations
 

@@ -1,49 +1,12 @@
 """Exact minimum distance between two line segments (the cores of two capsules), vectorised.
 
-The collision model of the manipulator is made of capsules (a core segment plus a radius);
-the clearance of capsules i and j is eps_ij = delta_ij - (rho_i + rho_j), where delta_ij is
-the minimum distance between the two core segments (thesis, Lieskovsky 2020, section 3.5).
-
-Notation (thesis section 3.5, with its erratum a_ij = A_j - A_i): for s_i = [A_i, B_i] and
-s_j = [A_j, B_j],
-
-    v_i = B_i - A_i,  v_j = B_j - A_j,  a_ij = A_j - A_i,
-    P_i = A_i + xi_i v_i,  P_j = A_j + xi_j v_j,  xi_i, xi_j in [0, 1],
-    d_ij = P_j - P_i,  so that  xi_i v_i + d_ij = a_ij + xi_j v_j   (eq. 3.5.1),
-    delta_ij = |d_ij| = min over (xi_i, xi_j) in [0, 1]^2 of |P_j - P_i|.
-
-Units and frames: every point is in metres and all four points must be expressed in one
-common frame (any frame; the result does not depend on which). xi_i, xi_j are dimensionless.
-
-Method. |P_j - P_i| is convex in (xi_i, xi_j), so its minimum over the unit square is either
-on one of the four edges (an endpoint of one segment against the other segment: an exact,
-well-conditioned point-to-segment projection) or in the interior (the common perpendicular of
-the two lines, only possible when they are not parallel). Five candidate pairs are formed:
-
-    1. xi_i = 0, xi_j = projection of P_i onto s_j     (A_i against s_j)
-    2. xi_i = 1, xi_j = projection of P_i onto s_j     (B_i against s_j)
-    3. xi_j = 0, xi_i = projection of P_j onto s_i     (A_j against s_i)
-    4. xi_j = 1, xi_i = projection of P_j onto s_i     (B_j against s_i)
-    5. xi_i from the line-line solution (clamped), then xi_j = projection of P_i onto s_j,
-       then xi_i = projection of that P_j onto s_i (two exact coordinate-descent steps).
-
-Each candidate is an actual pair of points on the two segments, so its distance is never
-below delta (up to rounding); the pair with the smallest distance is returned. This covers,
-without special-case tables, parallel and anti-parallel segments (the minimum is always
-attained at an endpoint, candidates 1-4), collinear overlapping or disjoint ones, crossing
-ones (distance 0), and zero-length segments (a projection onto a zero-length segment gives
-xi = 0). For nearly parallel segments the line-line parameter of candidate 5 is
-ill-conditioned, but it only moves P_i along the almost flat valley of the distance function
-and the following exact projections remove the error to first order; the line-line parameter
-is computed from cross products (|v_i x v_j|^2, not |v_i|^2 |v_j|^2 - (v_i . v_j)^2, which
-loses every digit below an angle of about 1e-8 rad). When several closest pairs exist (parallel
-overlap) the first of the candidates above that attains the minimum is returned.
-
-Accuracy: within a few ulps of the coordinate magnitudes (about 1e-14 m for coordinates of
-100 m) against a brute-force minimisation, see test/test_segments.py.
-
-`segment_distance_kernel` is the same algorithm as a scalar numba function, with the same
-operation order, for use inside other numba code.
+The clearance of capsules i and j is eps_ij = delta_ij - (rho_i + rho_j), delta_ij the
+minimum distance of the two core segments (thesis section 3.5, with erratum 6). Points are in
+metres, all four in one common frame (any frame: the result does not depend on it); the
+segment parameters xi_i, xi_j in [0, 1] are dimensionless. `segment_distance` is the
+vectorised entry point; `segment_distance_kernel` is the same algorithm as a scalar numba
+function, with the same operation order, for use inside other numba code. Notation, method
+and accuracy: doc/design.md §4.1 (test/test_segments.py).
 """
 from __future__ import annotations
 

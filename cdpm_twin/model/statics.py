@@ -1,36 +1,13 @@
 """Statics of the cable-driven platform: force closure and tension distribution.
 
-Conventions (Lieskovsky 2020, made precise)
--------------------------------------------
-* Cable i runs from its platform anchor B_i to its frame point A_i; the unit vector
-  u_i = (A_i - B_i) / |A_i - B_i| (world frame CS1, dimensionless) points from the platform
-  toward the frame, so the cable pulls the platform along +u_i.
-* b_i = B_i - O2 (m, world frame) is the anchor relative to the reference point O2.
-* The structure matrix (thesis eq. 3.3.10) is A = -[u_1 .. u_m ; b_1 x u_1 .. b_m x u_m],
-  shape (6, m): rows 0-2 dimensionless, rows 3-5 in metres.
-* A wrench is [force (N); moment about O2 (N m)] in the world frame. Equilibrium (thesis
-  eq. 3.3.8) is w_ext = A tau, i.e. the cables' wrench W tau (W = -A) balances the external
-  wrench: W tau + w_ext = 0, with tau >= 0 the cable tensions (N).
-
-Every function takes a batch: A has shape (..., 6, m) and a single pose is a batch of one
-(A of shape (6, m) gives 0-d results). m = 8 (two redundant cables) has vectorised fast paths;
-other m go through small per-pose solvers (NNLS / qhull / LP) in a Python loop.
-
-Methods
--------
-* `force_closure`: exact test (rank 6 and a strictly positive null vector) with a continuous,
-  basis-invariant margin; m = 8: the largest circular gap of the null-space row directions
-  ("sector margin"); m = 7: sign pattern of the null vector; m >= 9: least-distance
-  programming (NNLS) and, when not closed, the depth of the origin in a convex hull (qhull).
-* `force_closure_lp`: independent slow reference with HiGHS linprog.
-* `force_closure_thesis`: the thesis's eq. 2.3.3, a necessary condition only (erratum 1).
-* `distribute_tensions`: m = 8 and rank 6: Mikelsons' barycentric method (centroid of the
-  feasible polygon in the null-space coordinates), vectorised; otherwise the tensions closest
-  to the middle of the bounds (least-distance programming via NNLS), per pose.
-* `wrench_feasible_lp`: independent LP reference for wrench feasibility.
-
-The m = 8 code is split into small pure functions on arrays (`sector_margin`,
-`_pair_vertices`, `_polygon_centroid`, ...) so that a numba port can mirror them pose by pose.
+Conventions (doc/design.md §3, §5): u_i = (A_i - B_i) / |A_i - B_i| points from the platform
+anchor toward the frame, b_i = B_i - O2 (m), A = -[u_i ; b_i x u_i] (6, m); a wrench is
+[force (N); moment about O2 (N m)] in the world frame CS1, equilibrium w_ext = A tau, tau >= 0
+the tensions (N). Every function takes a batch (A of shape (..., 6, m); (6, m) gives 0-d
+results); m = 8 has vectorised fast paths, other m per-pose solvers (NNLS / qhull / LP).
+Entry points: `force_closure` (the exact test and its margin), `distribute_tensions`, and the
+references `force_closure_lp`, `wrench_feasible_lp` and `force_closure_thesis` (necessary
+only, erratum 1).
 """
 from __future__ import annotations
 
