@@ -1,33 +1,12 @@
 """Workspace analysis: where the platform may be, with a fixed stroke and with an adjustable one.
 
 The workspace of a pose set is evaluated pose by pose with the one safety check
-(`safety.check_poses`), each criterion separately and all together (`WORKSPACE_CRITERIA`):
-
-- within_limits: stroke and every cable length within their ranges;
-- collision_free: every capsule pair's clearance above the threshold;
-- jacobian_regular: sigma_min(J) above the threshold;
-- force_closed: the exact force-closure margin above the threshold;
-- wrench_feasible: tensions within [tension_min, tension_max] balance gravity;
-- collision_free_force_closed: the two criteria of the thesis's section 4.2.1 together;
-- safe: all of them (`SafetyReport.safe`).
-
-Positions are a grid of nodes in a box of the world frame CS1 (m), the position of O2 (body 2's
-origin); orientations are (phi_x, phi_y, phi_z) triples (rad, R = Rx Ry Rz). For every position
-and orientation the criteria are evaluated at each stroke s23 of a grid of strokes over
-[stroke_min, stroke_max] (m):
-- fixed stroke s: the poses at stroke s;
-- adjustable: a pose (position, orientation) is in the workspace of a criterion if SOME stroke
-  of the grid satisfies it (so the adjustable workspace contains every fixed-stroke one, by
-  construction; per criterion, and for the combinations the same stroke must satisfy all).
-
-Volumes (m^3) are trapezoidal sums over the nodes: a node counts resolution^3 times the
-product of its per-axis weights (1 inside, 1/2 on a face of the box), so a box that is
-entirely in the workspace gets exactly its volume. Fractions are volume / box volume.
-
-Pose-by-pose analysis says nothing of how a pose is reached: a pose that is collision-free
-only because two cables have passed through each other (the thesis's "tunnelling") counts.
-`first_failure` (scans outward from a start pose, then bisection) measures the connected
-range instead, e.g. the reachable phi_x at a point.
+(`safety.check_poses`), each criterion separately and all together (`WORKSPACE_CRITERIA`),
+over a grid of positions of O2 in a box of the world frame CS1 (m), orientation triples
+(phi_x, phi_y, phi_z) (rad) and a grid of strokes s23 (m): at a fixed stroke, and adjustable
+(a pose counts if SOME stroke of the grid passes). Volumes are in m^3, fractions of the box.
+Definitions, the volume rule and what pose-by-pose analysis misses: doc/design.md §7.2;
+`first_failure` measures a connected range from a start pose instead.
 """
 from __future__ import annotations
 

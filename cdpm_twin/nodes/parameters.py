@@ -1,34 +1,11 @@
 """The nodes' parameters, declared from one table each: name -> (default, description, bounds).
 
-The one way every node of the package (kinematics_node, safety_monitor, sim_robot,
-winch_driver, recorder, replay) declares its parameters. The type is the default's (or a
-`Parameter.Type` for an array without a default); bounds are (min, max) of a number, the
-allowed values of a string (a tuple of strings), or None. `declare_table` declares every
-entry with a descriptor (read-only unless named in `runtime`; the floating-point or integer
-range from its bounds) and returns the values. It stops start-up (StartupError naming the
-key) on a key the table does not know (rclpy would ignore a misspelt override, which would
-silently keep its default), a non-finite float, an integer given for a float, a string not
-among its allowed values, and anything rclpy refuses (a value out of range, a wrong type).
-A node whose defaults depend on another parameter (the kinematics node's stroke range on its
-manipulator) declares two tables: the first names the second's keys in `also_known`, the
-second is declared with `check_unknown=False`.
-
-Unknown keys and shared files (`check_unknown_overrides`, used by every node): a key this
-node does not know stops start-up when it was meant for this node — from a section of a
-`--params-file` that names the node (`/**/safety_monitor`, `/ns1/safety_monitor`,
-`safety_monitor`), from a `-p key:=value`, or from overrides given in code — and is ignored
-with one info line when it comes only from a wildcard section (`/**`, `/ns1/*`): such a
-section is shared by every node of a suite (params/suite.yaml) and holds keys for the
-others. rclpy hands the node the merged overrides and not where each came from, so the
-`--params-file` files named in the process's arguments are read here (YAML, as rcl reads
-them) to find the sections that match the node's fully qualified name. A file that launch
-writes for a node's own `<param>` entries (`launch_params_*`, keyed `/**`) is the node's
-own: its keys count as meant for this node.
-
-`file_parameters` reads the values a parameter file gives one node, matched as rcl matches
-them: for a node that must know another node's values (the kinematics node keeps its margin
-to the monitor's thresholds) and for bringup (where the recorder writes), so that no node
-parses a parameter file its own way.
+The one way every node of the package declares its parameters: `declare_table` declares
+every entry with a descriptor (read-only unless named in `runtime`; bounds are (min, max) of a
+number, the allowed strings, or None) and returns the values, stopping start-up
+(StartupError naming the key) on a bad or unknown key; `check_unknown_overrides` is the one
+unknown-key policy for shared parameter files; `file_parameters` reads what a parameter file
+gives one node, matched as rcl matches it. The rules and why: doc/design.md §14.1.
 """
 from __future__ import annotations
 

@@ -1,33 +1,13 @@
 """The reference winch driver: follows approved_setpoints only while the gate says so.
 
-The pattern a real driver follows (msg_docs/winch_driver.md), as a node: it subscribes
-`approved_topic` (the safety monitor's approved_setpoints) and `gate_state`
-(cdpm_twin/nodes/gate_state.py) and publishes on `output_topic` every 1/control_rate_hz s
-what the actuators are to do (sensor_msgs/JointState, names winch_1..winch_8, prismatic;
-position m, velocity m/s):
-
-- following (every rule of `winch_guard.WinchGuard` passes: a well-formed gate_state younger
-  than gate_timeout_s in a state of FOLLOW_STATES, exactly one gate_state publisher, exactly
-  one approved_setpoints publisher, the one whose GID gate_state announces, and no writer
-  matched since the graph was last verified): the last accepted setpoint, its positions and
-  its velocity (zero if it has none);
-- holding (any rule fails; before the first gate_state too: unknown means hold): the
-  positions of the last accepted setpoint with zero velocity, or nothing at all if none was
-  ever accepted. A setpoint that arrives while holding is ignored and counted.
-
-Who published a message is not in rclpy's message info, so the publisher rules come from the
-subscription and the graph: the matched-publisher count and the subscription-matched status
-(its cumulative total, polled synchronously: a short-lived publisher that came and went
-before its message was taken shows only there), and the GIDs on the graph (refreshed on every
-gate_state, every control tick and whenever the matched status changes; ~90 us a call, too
-dear for every message at 1 kHz and not needed: a matched writer's GID cannot change without
-a new match). This detects; it does not authenticate (SROS2 does).
-
-/diagnostics: one status named by the node's fully qualified name (following / holding and
-why, counts, the announced GID, the gate_state age). Parameters (read-only): gate_timeout_s,
-control_rate_hz, approved_topic, output_topic; a bad value stops start-up naming the key
-(exit code 2).
-Run:
+The pattern a real driver follows (msg_docs/winch_driver.md, which has the rules and why), as
+a node: it subscribes `approved_topic` (the safety monitor's approved_setpoints) and
+`gate_state` and publishes on `output_topic` every 1/control_rate_hz s what the actuators are
+to do (sensor_msgs/JointState, names winch_1..winch_8, prismatic; position m, velocity m/s):
+following (every rule of `winch_guard.WinchGuard` passes) the last accepted setpoint; holding
+(any rule fails, or no gate_state yet) its positions with zero velocity, or nothing if none
+was ever accepted. Parameters (read-only): gate_timeout_s, control_rate_hz, approved_topic,
+output_topic; /diagnostics names why it follows or holds. Run:
     python -m cdpm_twin.nodes.winch_driver --ros-args -p output_topic:=actuator_commands
 """
 from __future__ import annotations
