@@ -1,28 +1,10 @@
 """Turn a crashed bag into a complete one: ``recover_bag(path)``.
 
-A recorder killed with ``kill -9`` (or a machine that lost power) leaves .mcap files
-without summary and footer, a last chunk cut short, and a metadata.yaml with stale counts (or
-none). Recovery, file by file:
-
-1. a file whose footer, closing magic and summary statistics are intact, and whose ``rosbag2``
-   metadata records rosbag2 can decode (bare BagMetadata, see :mod:`.metadata`), is kept as it
-   is;
-2. any other file is read with the tolerant streaming reader
-   (:func:`cdpm_twin.bag_io.reader.scan_mcap`), which keeps every complete chunk (CRC
-   checked) and stops cleanly at the damaged tail; the complete records are rewritten into
-   ``<file>.recover.tmp``;
-3. metadata.yaml is rebuilt from what the files really hold: topics (type, offered QoS and
-   type hash from the channels), true message counts, start times and durations; each
-   rewritten file then gets that metadata as its ``rosbag2`` record (rosbag2's reader needs it),
-   a summary and footer, is fsynced and atomically renamed over the original.
-
-So a file closed by a writer from before issue 15 (``serialized_metadata`` wrapped in
-``rosbag2_bagfile_information:``, which ``ros2 bag info`` cannot read) is rewritten too.
-
-Recovering a bag twice is harmless (the second run finds every file intact). A file that
-does not even start with the MCAP magic is left untouched and left out of metadata.yaml,
-unless it is empty or shorter than the magic (a file created just before the crash), which
-is rewritten as a valid empty file.
+A recorder killed with ``kill -9`` (or a machine that lost power) leaves .mcap files without
+summary and footer, a last chunk cut short, and a metadata.yaml with stale counts (or none).
+Intact files are kept; the others keep every complete chunk and are rewritten with a summary
+and footer, and metadata.yaml is rebuilt from what the files really hold. Recovering twice is
+harmless. The steps and the edge cases: doc/design.md §14.4.
 
 Command line: ``python -m cdpm_twin.bag_io.recover BAG_DIR [BAG_DIR ...]`` (exit 0 on
 success, 1 if a bag could not be recovered, 2 on bad usage).

@@ -1,31 +1,12 @@
 """rosbag2 bag writer (MCAP storage) that survives ``kill -9`` with at most ~1 s lost.
 
-A bag is a directory ``NAME/`` holding ``metadata.yaml`` and ``NAME_0.mcap``,
-``NAME_1.mcap`` ... (one more per split). Each file is an MCAP file in the ``ros2`` profile as
-rosbag2 Jazzy's MCAP storage plugin writes it (rosbag2_storage_mcap/src/mcap_storage.cpp,
-github.com/ros2/rosbag2 branch ``jazzy``): one ``ros2msg`` schema per type (the .msg text as
-rosbag2_cpp's LocalMessageDefinitionSource builds it, :mod:`.msgdefs`), one ``cdr`` channel per
-topic whose metadata holds ``offered_qos_profiles`` (v9 YAML) and ``topic_type_hash``
-(``create_topic``), messages with sequence 0 (``write_lock_free``), chunked, a ``rosbag2``
-metadata record with the bare BagMetadata when the file is opened and again before it is closed
-(``SequentialWriter::open``/``switch_to_next_storage``/``close`` call ``update_metadata``), and
-a summary at the end. test/test_bag_conformance.py checks every record against rosbags' Writer
-and that source.
-
-Crash behaviour (why the knobs exist): the open chunk lives in memory. The writer closes the
-chunk and hands it to the OS when it reaches ``chunk_size_bytes`` or when
-``flush_interval_s`` has passed since the last flush (checked on every write and on every
-:meth:`BagWriter.maybe_flush`, which a caller with sparse traffic should call from a timer);
-a helper thread then fsyncs it. Data handed to the OS survives ``kill -9`` of the process;
-the fsync makes it survive an OS crash or power loss too. So after ``kill -9`` the file holds
-every chunk up to the last flush: the loss is bounded by ``flush_interval_s`` (plus one timer
-period), and :func:`cdpm_twin.bag_io.recover.recover_bag` rebuilds summary and metadata.yaml.
-A ``metadata.yaml`` is written when the bag opens, whenever a topic is added or a file is
-split (with the counts known then), and with the final counts by :meth:`BagWriter.close`.
-
-No rclpy here: messages come in as CDR bytes, as a ``raw=True`` subscription gives them
-(serialising in-process? use :func:`cdpm_twin.bag_io.cdr.serialize`: rclpy's
-``serialize_message`` may append garbage bytes that strict readers refuse).
+A bag is a directory ``NAME/`` holding ``metadata.yaml`` and ``NAME_0.mcap``, ``NAME_1.mcap``
+... (one more per split), each an MCAP file in the ``ros2`` profile as rosbag2 Jazzy's MCAP
+storage plugin writes it (test/test_bag_conformance.py). :class:`BagWriter` flushes the open
+chunk at ``chunk_size_bytes`` or every ``flush_interval_s``, which bounds what a crash loses;
+:func:`cdpm_twin.bag_io.recover.recover_bag` completes a crashed bag. No rclpy here: messages
+come in as CDR bytes (serialise with :func:`cdpm_twin.bag_io.cdr.serialize`, not rclpy's
+``serialize_message``). Record layout and crash behaviour: doc/design.md §14.4.
 """
 from __future__ import annotations
 

@@ -5,28 +5,10 @@ processes, supervise them, and stop them cleanly.
       [--initial-pose X Y Z PHI_X PHI_Y PHI_Z S23] [--max-restarts N]
       [--ros-args ...]
 
-Each node runs in its own process (`python -m cdpm_twin.nodes.<node> --ros-args
---params-file <params-dir>/<node>.yaml`), so a crash of one cannot take another down and the
-safety monitor stays the only gate. With --composed the kinematics node and the monitor run
-in one twin_container process instead (both parameter files; less CPU per command, no fault
-isolation between the two: nodes/twin_container.py), the recorder still in its own.
-
-Supervision (msg_docs/launch.md): the gate is the monitor and the kinematics node (or the
-container). If a gate process exits, bringup stops the rest and exits 1. Any other child
-(the recorder) is restarted, at most --max-restarts times with a doubling back-off, each
-time into a new bag folder `<bag-dir>_<n>` (a bag is never overwritten); the gate keeps
-running meanwhile and afterwards. Every exit is one line with the exit code.
-
-`--ros-args ...` is passed to every child after its parameter file (e.g. `-r __ns:=/twin_a`,
-`--params-file overrides.yaml`; a `-p key:=value` reaches every node, and every node refuses
-a key it does not know: keys for some nodes go in a shared `/**` file, params/suite.yaml).
-SIGINT/SIGTERM stop the children in reverse order (the recorder last, so that it closes its
-bag with everything the others published); each child runs in its own process group, so a
-Ctrl-C reaches bringup only, which then stops them in that order.
-Processes are started and stopped by nodes/processes.py (shared with the bench and the
-tests): the environment is inherited; ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST.
-The monitor is a managed node; bringup leaves its `autostart` true (configured and active as
-soon as it has started: msg_docs/safety_monitor.md, lifecycle).
+Each node runs in its own process (`--composed`: the two gate nodes in one twin_container),
+so a crash of one cannot take another down and the safety monitor stays the only gate.
+Supervision, restarts and `--ros-args`: msg_docs/launch.md; stopping order and process
+groups: doc/design.md §14.2.
 """
 from __future__ import annotations
 

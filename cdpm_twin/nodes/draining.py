@@ -1,31 +1,11 @@
 """A subscription that takes its DDS backlog itself and counts every command it does not handle.
 
 Used by the kinematics node (pose_command, pose_command_6dof) and the safety monitor
-(pose_to_check, and its own pose_command / pose_command_6dof subscriptions).
-
-Where a command can be lost between a publisher and the handler, and how each loss is counted:
-
-- the reader's DDS queue: a KEEP_LAST reader queue that is full drops its oldest sample silently
-  (DDS reports it nowhere). So the subscriptions here have a reader queue of 100,000
-  (`RECEIVE_QOS`), which a process that takes its backlog does not fill (it would take 10 s of
-  a 10 kHz flood during which the process takes nothing);
-- the writer's history: a reliable KEEP_LAST writer (a command publisher's own QoS, e.g. the
-  depth 100 of STREAM_QOS) that publishes faster than the reader acknowledges overwrites
-  unacknowledged samples and tells the reader so (a GAP). DDS reports these to the reader as
-  lost samples: the subscription's `message_lost` event, counted in `lost`, whoever the
-  publisher is and however many publishers there are;
-- our own queue: at most `keep_newest` taken messages wait; beyond that the oldest are
-  discarded unhandled and counted in `overload`.
-
-Where the middleware has no `message_lost` event (another RMW), `lost` falls back to the gaps in
-the publication sequence numbers of the taken messages, counted only while exactly one publisher
-is matched (the message info names no publisher; with two, the numbers interleave).
-
-Measured with rclpy 7.1.6 / Fast DDS 2.14 (rmw_fastrtps_cpp), a 10 kHz stream into a subscriber
-that stalls for 50-200 ms at a time, an idle second publisher on the topic: taken + lost = sent
-exactly; with a KEEP_LAST 100 reader instead, ~15-30 % vanished with no event at all; with
-KEEP_ALL 5-7 % when it stalled for 1.5 s. In the nodes (test_load.py, 10 kHz for 2 s, two
-publishers on each command topic): received + overload + lost = 20,001 sent in 8 of 8 floods.
+(pose_to_check, and its own pose_command / pose_command_6dof subscriptions): a reader queue
+that does not overflow (`RECEIVE_QOS`), losses DDS reports counted in `lost`, and at most
+`keep_newest` taken messages waiting (the older ones counted in `overload`), so that no
+command is lost uncounted. Where a command can be lost and how each loss is counted, with the
+measurements behind it: doc/design.md §14.3.
 """
 from __future__ import annotations
 
