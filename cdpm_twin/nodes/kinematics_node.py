@@ -1,25 +1,12 @@
 """The kinematics node: commands in, candidate setpoints and the pose to check out.
 
 Subscribes `pose_command` (sensor_msgs/JointState, 7-DOF) and `pose_command_6dof`
-(geometry_msgs/PoseStamped, 6-DOF). A 6-DOF command's stroke s23 is resolved automatically
-(`stroke_resolution: automatic`, the default): the stroke within the range and within
-`max_stroke_step_m` of the previous command's that maximises the safety margin of
-`cdpm_twin.analyses.redundancy`; with `stroke_resolution: hold` it is the last valid command's
-stroke, else the parameter `default_stroke_m`. A valid command is published, with the
-command's stamp, as
-`pose_to_check` (the resolved 7-DOF pose, for the safety monitor) and as `candidate_setpoints`
-(winch_1..winch_8, prismatic: cable lengths / stroke in m, q dot in m/s, tensions / zeta_9 in
-N) while some node subscribes to those (lazy: counted in `candidates_not_subscribed` when
-none does). Candidates are NOT safe setpoints: only the safety monitor's `approved_setpoints`
-are.
-
-A malformed command is dropped here, counted, logged (throttled) and reported to the safety
-monitor on `rejected_commands` (topic, stamp, reason: `messages.rejection_notice`), which
-publishes the 'rejected: ...' verdict. (The monitor used to take every command a second time
-to find the malformed ones; that cost it ~200 us of CPU per command at 1 kHz.) The node's own
-counts are on /diagnostics as '<fully qualified node name>: commands' (e.g.
-'/kinematics_node: commands').
-
+(geometry_msgs/PoseStamped, 6-DOF; its stroke s23 resolved per `stroke_resolution`,
+doc/design.md §10). A valid command is published, with its stamp, as `pose_to_check` (the
+7-DOF pose, for the safety monitor) and, while subscribed, as `candidate_setpoints`
+(winch_1..winch_8, prismatic; m, m/s, N). Candidates are NOT safe setpoints: only the safety
+monitor's `approved_setpoints` are. A malformed command is dropped, counted and reported to
+the monitor on `rejected_commands` (why: msg_docs/topics.md, Design decisions).
 Topics, QoS and parameters: msg_docs/topics.md, msg_docs/kinematics_node.md.
 Run:
     python -m cdpm_twin.nodes.kinematics_node --ros-args --params-file params/kinematics_node.yaml

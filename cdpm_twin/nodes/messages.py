@@ -1,27 +1,12 @@
 """Commands in, setpoints out: parsing and validation of the twin's ROS messages.
 
 Pure functions on message objects (no node, no I/O), shared by the kinematics node, the safety
-monitor and the tests, so that every process validates a command in exactly the same way.
-The topic contract is msg_docs/topics.md.
-
-Commands (validated by `parse_pose_joint_state` / `parse_pose_stamped`):
-- `sensor_msgs/JointState` with the names x y z phi_x phi_y phi_z s23 in any order; position
-  (m, rad, m) one per name; velocity empty or one per name (X dot: m/s, Euler-angle rates
-  rad/s, m/s); effort empty; header.frame_id equal to the configured world frame.
-- `geometry_msgs/PoseStamped`: position of O2 (m) and orientation of body 2 as a unit
-  quaternion (|q| within `QUATERNION_UNIT_TOLERANCE` of 1), in the configured frame; the
-  stroke s23 is supplied by the caller.
-A malformed command raises `MalformedCommand`, whose `reason` says what is wrong.
-
-Setpoints (`setpoint_message`): `sensor_msgs/JointState` with names winch_1 .. winch_m,
-prismatic; position = cable lengths / stroke (m), velocity = q dot (m/s) or empty, effort =
-cable tensions / prismatic joint force zeta_9 (N, NaN where no feasible tensions exist).
-
-Rejection notices (`rejection_notice` / `parse_rejection_notice`): what the kinematics node,
-which validates every command, tells the safety monitor on `rejected_commands` of a malformed
-command it dropped (`diagnostic_msgs/DiagnosticStatus`: the command's topic, stamp and the
-reason), so that the monitor, the only publisher of verdicts, can reject it with its reason
-without taking every command a second time.
+monitor and the tests, so that every process validates a command in exactly the same way:
+`parse_pose_joint_state` / `parse_pose_stamped` (7-DOF JointState x..s23 in m and rad; 6-DOF
+PoseStamped, O2 in m and a unit quaternion, in the configured world frame) raise
+`MalformedCommand` with a `reason`; `setpoint_message` builds the setpoints (winch_1..winch_m,
+prismatic; m, m/s, N); `rejection_notice` / `parse_rejection_notice` carry a dropped command's
+topic, stamp and reason to the monitor. The topic contract: msg_docs/topics.md.
 """
 from __future__ import annotations
 

@@ -1,27 +1,12 @@
 """The simulated robot: follows `approved_setpoints`, publishes `measured_joint_states`.
 
-(`setpoints_topic` names what it follows: approved_setpoints by default, or a winch driver's
-output, e.g. `actuator_commands` of `winch_driver`: command -> gate -> driver -> robot.)
-
 It stands in for the real machine's ros2_control stack: 8 winches (cable lengths, m) and the
-prismatic joint (stroke s23, m), each a rate- and acceleration-limited follower
-(`cdpm_twin.model.actuators.ActuatorFollower`) toward the latest approved position; its state
-is published every 1/rate_hz s as a ros2_control joint_state_broadcaster would publish
-`joint_states` (same QoS, names winch_1..winch_8, prismatic; position and velocity; stamp =
-now; frame_id empty). With no new setpoint it holds where the last one took it.
-
-It starts at rest at the inverse kinematics of `initial_pose` (default: the manipulator's
-centre pose, `actuators.centre_pose`). Measurement faults for the forward kinematics'
-consistency check: Gaussian noise on the measured positions (`length_noise_m`, seeded) and
-one slack cable (`slack_cable` reads `slack_offset_m` longer than it is). Both change what is
-measured, never the simulated state, and can be changed at run time; every other parameter
-is read-only.
-
-It follows whatever arrives on approved_setpoints: it does not check who publishes there
-(the safety monitor reports any other publisher on /diagnostics). A setpoint message it
-cannot read (names, sizes, non-finite positions) is ignored, counted and logged (throttled).
-
-Topics, QoS and parameters: msg_docs/sim_robot.md.
+prismatic joint (stroke s23, m), each an `actuators.ActuatorFollower` toward the latest
+setpoint on `setpoints_topic` (approved_setpoints, or a winch driver's output); its state is
+published every 1/rate_hz s as a joint_state_broadcaster would (names winch_1..winch_8,
+prismatic). It starts at rest at the inverse kinematics of `initial_pose`, and can inject
+measurement faults (noise, a slack cable) for the forward kinematics' consistency check.
+Topics, QoS, parameters and behaviour: msg_docs/sim_robot.md.
 Run:
     python -m cdpm_twin.nodes.sim_robot --ros-args --params-file params/sim_robot.yaml
 """
