@@ -8,19 +8,9 @@
         gate.commit(decision)                   # the start of the next motion
     gate.record(decision, latency_ms)           # the status snapshot's counters
 
-`check` runs the safety check of the command (`CommandChecker`: the end pose and the straight
-motion to it from the start pose), the measured state's veto and the rate limits, and returns
-a `GateDecision`: approved, or vetoed with every reason (criterion, message, figures), plus
-the setpoints (positions, rates, efforts) and the end pose's figures the node publishes. The
-start pose (`start_pose`) is the robot's measured pose when the gate has approved nothing or
-the robot is farther than start_pose_tolerance from the last approved pose, else the last
-approved pose (the state file's or the commissioning pose after a restart); without either
-every command is vetoed 'start_pose_unknown'. `persist` keeps an approved pose in the state
-file before it is published (msg_docs/safety_monitor.md: a restarted monitor knows where the
-machine was sent, even after SIGKILL); a failed write turns the approval into a veto
-(criterion 'check_error'). A decision never committed (a publish failed) leaves the gate as it
-was: the next command is checked from the old start. Poses in m and rad, times in s
-(monotonic for arrivals, the commands' stamps for the rate limits). Not thread-safe.
+Poses in m and rad, times in s (monotonic for arrivals, the commands' stamps for the rate
+limits). Not thread-safe. What `check` checks, the start pose and the state file:
+doc/design.md §12, msg_docs/safety_monitor.md.
 """
 from __future__ import annotations
 

@@ -2,21 +2,12 @@
 
 For every `pose_to_check` (sensor_msgs/JointState, the 7-DOF pose the kinematics node resolved)
 it validates the message again (it trusts no input) and asks the gate for its decision
-(`cdpm_twin.gate.command_gate.CommandGate`, no ROS there: the check of the pose and of the
-motion to it from where the robot is, the measured state, the rate limits; the start pose and
-its state file; the status). This node translates: messages into calls, the decision into
-messages. On pass: `approved_setpoints` (computed from the checked pose, never forwarded),
-the driver-facing copies and a verdict OK 'approved'; on failure nothing on
-`approved_setpoints` but one explicit hold, and a verdict ERROR 'veto: <first reason>' with
-every reason's figures; always `clearances` and `markers` (only while subscribed),
-/diagnostics and `gate_state` (cdpm_twin/nodes/gate_state.py). A malformed command gets a
-verdict ERROR 'rejected: <what is wrong>': a malformed `pose_to_check` from this node's own
-validation, a malformed `pose_command` / `pose_command_6dof` from the kinematics node's notice
-on `rejected_commands` (`messages.rejection_notice`).
-
-Thresholds and every other parameter are read-only: set at start-up from the parameter file,
-refused at run time. A bad parameter file stops start-up with one line naming the key and exit
-code 2. Topics, QoS and parameters: msg_docs/topics.md, msg_docs/safety_monitor.md.
+(`cdpm_twin.gate.command_gate.CommandGate`, no ROS there); this node translates messages into
+calls and the decision into messages: on pass `approved_setpoints` (computed from the checked
+pose, never forwarded) and a verdict OK, on failure one explicit hold and a verdict ERROR with
+every reason's figures; also `clearances`, `markers`, /diagnostics and `gate_state`. Every
+parameter is read-only; a bad parameter file stops start-up (exit code 2). Topics, QoS and
+parameters: msg_docs/topics.md, msg_docs/safety_monitor.md.
 Run:
     python -m cdpm_twin.nodes.safety_monitor --ros-args --params-file params/safety_monitor.yaml
 """

@@ -1,26 +1,13 @@
 """The kinematics node and the safety monitor composed in one process (one DDS participant,
 one EventsExecutor thread).
 
-  ros2 run cdpm_twin twin_container --ros-args \\
+  ros2 run cdpm_twin twin_container --ros-args \
       --params-file params/kinematics_node.yaml --params-file params/safety_monitor.yaml
 
-The same two nodes, with the same names, topics, QoS and parameters (each file is keyed by
-its node's name) as when each runs as its own process (`bringup`, the default). What changes
-is the hop between them: `pose_to_check` goes from the kinematics node's writer to the
-monitor's reader inside the process (Fast DDS's intra-process delivery: no shared-memory
-transport, no wake-up of another process), which saves one process's take-and-publish cost
-and one scheduling hop per command (figures: README, Benchmarks row 4). The monitor stays
-the only publisher of `approved_setpoints`, and other nodes' `pose_to_check` and
-`rejected_commands` still reach it over DDS.
-
-What is given up: fault isolation between the two. A crash of either ends both, which leaves
-the actuators without approved setpoints (fail-silent, not unsafe); a kinematics callback
-that runs long delays the monitor's checks of other sources. So separate processes stay the
-default; compose where latency and CPU per command matter more.
-
-`--node-param NODE:KEY:=VALUE` (before `--ros-args`) sets a parameter of one node only, e.g.
-`--node-param "safety_monitor:initial_pose:=[5.0, 5.0, 4.0, 0.0, 0.0, 0.0, 3.0]"`
-(commissioning: the kinematics node would refuse `initial_pose` from a `-p`).
+The same two nodes, names, topics, QoS and parameters as when each runs as its own process
+(`bringup`, the default); only the `pose_to_check` hop stays inside the process, for less CPU
+per command at the cost of fault isolation between the two (msg_docs/twin_container.md).
+`--node-param NODE:KEY:=VALUE` (before `--ros-args`) sets a parameter of one node only.
 """
 from __future__ import annotations
 

@@ -4,22 +4,9 @@
 approved_setpoints at time `now` (monotonic s), given the last gate_state it received (a
 `GateStateInfo`, the `GateStateError` of a malformed one, or None before the first) and its
 arrival time, and what the driver sees of the DDS graph (`GraphView`). Unknown means hold:
-every rule must pass to follow, and a decision lists every rule that failed.
-
-Rules (msg_docs/winch_driver.md):
-- a gate_state has arrived, and the last one follows the contract (a malformed one counts as
-  none: it replaces the last good one);
-- it is at most `gate_timeout_s` old (a dead monitor sends none: its silence is a hold);
-- its state is one of `gate_state.FOLLOW_STATES`;
-- exactly one gate_state publisher, matched and on the graph;
-- exactly one approved_setpoints publisher matched, exactly one on the graph, its GID the one
-  gate_state announces, and no writer matched since the graph was last verified (one that
-  came and went between two looks: only the subscription's cumulative match count shows it).
-The publisher rules are `foreign` (another publisher is or was present): a driver counts the
-setpoints it ignores for them apart from those it ignores while holding for other reasons.
-
-No rclpy here (not even through gate_state, which imports the message types): the gate's
-information comes in already parsed.
+every rule of msg_docs/winch_driver.md must pass to follow, and a decision lists every rule
+that failed (the publisher rules flagged `foreign`). No rclpy here, not even through
+gate_state: the gate's information comes in already parsed.
 """
 from __future__ import annotations
 
