@@ -1,21 +1,11 @@
 """numba's on-disk cache, keyed on the kernels' source code rather than on where it is installed.
 
-numba keys its cache on the source file's path and content: a second clone, a `colcon build`
-into another prefix or a new venv location would compile every kernel again (about a minute
-for the nodes' kernels, several for the SIMD batch kernel), and the node would sit silent
-meanwhile. It also only watches the module's own file, so a kernel that inlines numba
-functions or freezes constants from another module could load stale machine code after an
-edit of that other module.
-
-`SourceKeyedCacheLocator` fixes both for the modules of this package: a module's functions
-are cached under `cache_root()/<module>-<digest>/`, where the digest covers the module's own
-source and every module of this package it imports (transitively, by its relative imports).
-Identical sources share one cache wherever they are installed; an edit of any dependency
-gives a new digest, hence a fresh compile. numba still keys each entry on the signature, the
-CPU and its features, and refuses entries of another numba version.
-
-Importing this module registers the locator (cdpm_twin/model/__init__.py does, before any
-kernel is defined).
+`SourceKeyedCacheLocator` caches a module's functions under `cache_root()/<module>-<digest>/`,
+the digest covering the module's own source and every module of this package it imports
+(transitively), so identical sources share one cache wherever they are installed and an edit
+of any dependency gives a fresh compile. Importing this module registers the locator
+(cdpm_twin/model/__init__.py does, before any kernel is defined). Why numba's own keying is
+not enough: doc/design.md §15.
 """
 from __future__ import annotations
 

@@ -1,20 +1,11 @@
 """Running the twin's nodes as a process: rclpy.init, build, spin, shut down.
 
-Shared by every node process of the package (kinematics_node, safety_monitor, twin_container
-with both nodes in one process, sim_robot, winch_driver, recorder, replay) so that all start,
-fail and stop alike: exit code 0 on a normal shutdown (SIGINT/SIGTERM, also while the nodes
-are still being built), 2 when start-up fails, with one line on stderr that names the
-parameter and no traceback. `spin_node`/`spin_nodes` spin the nodes until a stop signal;
-`run_node` runs a node's own work in the main thread instead (replay plays a bag, then ends).
-
-Signals: rclpy's own SIGINT/SIGTERM handlers are not installed. They shut the context down
-from rclpy's signal thread while a callback may be running in the executor, and chain to
-Python's SIGINT handler, which raises KeyboardInterrupt at whatever bytecode a callback is
-at; either made a stop log `[FATAL] Exception in 'timers' callback` (or exit 1 with
-`RuntimeError: Unable to convert call argument`) in about one SIGINT of three. Here a signal
-only asks the spin loop to stop; the executor stops, the nodes are destroyed, and only then
-is the context shut down. While the nodes are still being built, a signal interrupts the
-constructor (as before) and is a normal stop.
+Shared by every node process of the package so that all start, fail and stop alike: exit code
+0 on a normal shutdown (SIGINT/SIGTERM, also while the nodes are still being built), 2 when
+start-up fails, with one line on stderr that names the parameter and no traceback.
+`spin_node`/`spin_nodes` spin the nodes until a stop signal; `run_node` runs a node's own work
+in the main thread instead (replay plays a bag, then ends). rclpy's own signal handlers are
+not installed (why: doc/design.md §14.2).
 """
 from __future__ import annotations
 
