@@ -1,18 +1,11 @@
 """The robot's measured state as the gate sees it: forward kinematics, safety, freshness.
 
 `MeasuredState.update(lengths, stroke, received_s)` solves the pose from the 8 measured cable
-lengths (m) and the measured stroke (m) (`forward_kinematics`, warm-started from the previous
-measured pose), checks it with the same compiled check as commands (`FastChecker`), and keeps
-it with its arrival time (monotonic s). `start_pose(now_s, last_approved)` is the pose a
-command's motion starts from: the measured pose while it is fresh and consistent, when the
-gate has approved nothing yet or the robot is farther than `start_tolerance` from the last
-approved pose (it is not where the gate thinks); else None (the last approved pose stands).
-`problem(now_s)` says when a fresh measurement must stop every approval: forward kinematics
-failed or found the lengths inconsistent (a slack or mis-zeroed cable) while the robot is at
-rest (every measured actuator speed at most REST_SPEED_MPS, or no speeds measured). A robot
-in motion may measure inconsistent lengths for a moment (winches that do not move in step);
-that is reported (measured_verdict), and such a pose is never a motion's start, but it stops
-nothing.
+lengths (m) and the measured stroke (m) (`forward_kinematics`, warm-started), checks it with
+the same compiled check as commands (`FastChecker`), and keeps it with its arrival time
+(monotonic s). `start_pose(now_s, last_approved)` is the pose a command's motion starts from
+(or None: the last approved pose stands); `problem(now_s)` says when a fresh measurement must
+stop every approval. The rules: doc/design.md §12.
 """
 from __future__ import annotations
 

@@ -1,19 +1,10 @@
 """rosbag2 bag metadata (bag format version 9): ``metadata.yaml`` and the MCAP record.
 
-rosbag2 Jazzy keeps one BagMetadata in two places (read in github.com/ros2/rosbag2, branch
-``jazzy``: rosbag2_storage/src/rosbag2_storage/metadata_io.cpp,
-rosbag2_storage/include/rosbag2_storage/yaml.hpp, rosbag2_storage_mcap/src/mcap_storage.cpp):
-
-* ``metadata.yaml``: the mapping under the single key ``rosbag2_bagfile_information``
-  (``MetadataIo::write_metadata``);
-* each .mcap file: a metadata record named ``rosbag2`` whose only key ``serialized_metadata``
-  holds the *bare* mapping, top-level ``version``, ``storage_identifier`` ...
-  (``MCAPStorage::update_metadata``; ``read_metadata`` decodes it with
-  ``convert<BagMetadata>::decode``, which fails on the wrapped form). :func:`serialize_metadata`.
-
-The keys and their order are those of ``convert<BagMetadata>::encode``; the decoder requires
-every one of them for version 9. metadata.yaml is always replaced atomically (write a
-temporary file, fsync, rename), so a crash leaves either the old or the new version.
+rosbag2 Jazzy keeps one BagMetadata in two places: ``metadata.yaml`` (the mapping under the
+single key ``rosbag2_bagfile_information``) and, in each .mcap file, a ``rosbag2`` metadata
+record whose ``serialized_metadata`` holds the *bare* mapping (:func:`serialize_metadata`).
+The keys and their order are those of rosbag2's encoder; metadata.yaml is always replaced
+atomically. Sources read and details: doc/design.md §14.4.
 """
 from __future__ import annotations
 

@@ -5,13 +5,10 @@ to it from a given start pose (`motion.MotionChecker`: no tunnelling).
     checker = CommandChecker(manipulator, thresholds)
     verdict = checker.check(pose, start)     # pure: the caller keeps the start pose
 
-Every command is checked along the straight-line motion X(t) = (1 - t) X_start + t X,
-t in [0, 1], with the guarantee of `motion` (safe is proven for limits, collision and both
-singularities; wrench feasibility is checked at the end pose). X_start is the pose the caller
-gives (the gate's last approved or the robot's measured pose); without one the start pose is
-unknown and nothing is approved (criterion 'start_pose_unknown'). The checker keeps no start
-pose: which pose a later command starts from is the gate's decision (`cdpm_twin.gate`).
-Poses in m and rad (`pose`).
+The motion is the straight line from the start to the pose with the guarantee of
+doc/design.md §8; without a start pose nothing is approved ('start_pose_unknown'), and which
+pose a later command starts from is the gate's decision (`cdpm_twin.gate`, §12). Poses in m
+and rad (`pose`).
 """
 from __future__ import annotations
 

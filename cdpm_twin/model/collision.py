@@ -1,17 +1,10 @@
 """The capsule collision model (thesis sections 3.1.2 and 3.4) and its pair table.
 
-Capsules, in this order: the m cables (A_i -> B_i, radius of a cable); for each body, the
-closed polygon of its anchors in cable order (body 2: B1B2, B2B3, B3B4, B4B1; body 3:
-B5B6, ..., B8B5; radius of a platform segment); the column of the prismatic joint, moving with
-body 2 from O2 along R u23 for the column length (radius of the column).
-
-Pairs checked, in this order (84 for the thesis manipulator):
-- every cable against every other cable (D_I, the strict triangle: 28 pairs);
-- every cable against every platform segment except those ending at its own anchor B_i
-  (eq. 3.4.3: 48 pairs);
-- every cable against the column (D_III: 8 pairs).
-Clearance eps = delta - (rho_i + rho_j) (eq. 3.4.5); interference iff eps <= 0.
-Points are in the world frame CS1, distances in m.
+Capsules, in this order: the m cables, the closed anchor polygon of each platform body, the
+column of the prismatic joint (moving with body 2); pairs: cable/cable, cable/platform
+segment (except those ending at the cable's own anchor), cable/column (84 for the thesis
+manipulator). Clearance eps = delta - (rho_i + rho_j) (eq. 3.4.5); interference iff eps <= 0.
+Points are in the world frame CS1, distances in m. The table and its order: doc/design.md §4.
 """
 from __future__ import annotations
 
