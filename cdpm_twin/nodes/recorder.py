@@ -1,19 +1,11 @@
 """Recorder node: records the twin's topics into a rosbag2 bag (MCAP storage).
 
 ``ros2 run cdpm_twin recorder --ros-args -p output_dir:=/data/run1``
-(or ``python -m cdpm_twin.nodes.recorder --ros-args ...``). Parameters and behaviour:
-msg_docs/recorder.md. The ROS glue only: subscribing, QoS matching and signals; the bag
-format and its crash guarantees live in :mod:`cdpm_twin.bag_io.writer`.
-
-Each wanted topic is subscribed as soon as a publisher of it is discovered (the graph is
-polled every ``discovery_period_s``), with the type that publisher offers and a QoS that
-matches every offered profile: reliable only if all publishers are reliable, transient_local
-only if all are (so the latched ``verdict`` is received on joining). Subscriptions are
-``raw=True``: CDR bytes go to the writer without deserialising. The process runs on
-:mod:`cdpm_twin.nodes.node_runner` like every node: SIGINT and SIGTERM stop the executor, and
-destroying the node closes the bag properly (last chunk, summary, final metadata.yaml), also
-after a callback failed (exit 1); a bad parameter or an existing output_dir stops start-up
-(exit 2). After SIGKILL run ``python -m cdpm_twin.bag_io.recover BAG``.
+(or ``python -m cdpm_twin.nodes.recorder --ros-args ...``). The ROS glue only: subscribing
+each wanted topic once a publisher appears (``raw=True``, with a QoS that matches every
+offered profile) and signals; the bag format and its crash guarantees live in
+:mod:`cdpm_twin.bag_io.writer` (doc/design.md §14.4). Parameters and behaviour, exit codes:
+msg_docs/recorder.md. After SIGKILL run ``python -m cdpm_twin.bag_io.recover BAG``.
 """
 from __future__ import annotations
 
