@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import sys
@@ -135,14 +136,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-PASS_THROUGH = {'workspace': 'workspace_cli', 'design': 'design_cli', 'bench': 'bench'}
+# the commands that parse their own options: command -> the module whose main() runs it
+PASS_THROUGH = {'workspace': 'cdpm_twin.tools.workspace_cli',
+                'design': 'cdpm_twin.tools.design_cli',
+                'bench': 'cdpm_twin.bench.suite'}
 
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] in PASS_THROUGH:
         # these commands parse their own options (argparse REMAINDER would refuse them)
-        module = __import__(f'cdpm_twin.tools.{PASS_THROUGH[argv[0]]}', fromlist=['main'])
+        module = importlib.import_module(PASS_THROUGH[argv[0]])
         return module.main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
