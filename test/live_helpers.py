@@ -139,16 +139,76 @@ def wait_until(predicate, timeout: float, period: float = 0.01, what: str = 'con
         time.sleep(period)
 
 
-class Probe:
+class ProbeNode:
+    """A node of the test process in an rclpy context of its own (its own domain), spun by a
+    thread: a subclass creates its endpoints, then calls `start_spinning`. Received messages
+    are kept as (monotonic time, msg) under `lock`, a Condition that `wait_for` waits on."""
+
+    def __init__(self, name: str, domain_id: int | None = None, namespace: str | None = None):
+        import rclpy
+        from rclpy.context import Context
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        # in `namespace`, the relative topics are that suite's (/diagnostics is absolute)
+        self.node = rclpy.create_node(name, context=self.context, namespace=namespace)
+        self.lock = threading.Condition()
+        self.executor = self.thread = None
+
+    def start_spinning(self) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        from rclpy.executors import ExternalShutdownException
+        try:
+            self.executor.spin()
+        except (ExternalShutdownException, Exception):  # noqa: BLE001 - shutting down
+            pass
+
+    def _store(self, target):
+        """A callback that appends (monotonic time, msg) to `target` and wakes waiters."""
+        def callback(msg):
+            with self.lock:
+                target.append((time.monotonic(), msg))
+                self.lock.notify_all()
+        return callback
+
+    def close(self):
+        import rclpy
+        try:
+            if self.executor is not None:
+                self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
+            if self.thread is not None:
+                self.thread.join(timeout=2.0)
+
+    def wait_for(self, predicate, timeout: float = 5.0, what: str = 'condition'):
+        """predicate()'s first true value, checked whenever a message arrives (TimeoutError
+        after `timeout` s)."""
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while True:
+                value = predicate()
+                if value:
+                    return value
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
+                self.lock.wait(min(left, 0.05))
+
+
+class Probe(ProbeNode):
     """The test process's node: publishes commands, records what the twin publishes."""
 
     def __init__(self, name: str = 'test_probe', domain_id: int | None = None,
                  namespace: str | None = None):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from geometry_msgs.msg import PoseStamped
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
 
         from visualization_msgs.msg import MarkerArray
@@ -156,11 +216,7 @@ class Probe:
         from cdpm_twin.nodes.safety_monitor import (DIAGNOSTICS_QOS, MARKER_QOS, STREAM_QOS,
                                                     VERDICT_QOS)
 
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        # in `namespace`, the relative topics are that suite's (/diagnostics is absolute)
-        self.node = rclpy.create_node(name, context=self.context, namespace=namespace)
-        self.lock = threading.Condition()
+        super().__init__(name, domain_id, namespace)
         self.verdicts = []
         self.clearances = []
         self.diagnostics = []
@@ -189,45 +245,9 @@ class Probe:
                                       self._store(self.measured_verdicts), VERDICT_QOS)
         self.rejection_pub = self.node.create_publisher(DiagnosticStatus, 'rejected_commands',
                                                         STREAM_QOS)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        from rclpy.executors import ExternalShutdownException
-        try:
-            self.executor.spin()
-        except (ExternalShutdownException, Exception):  # noqa: BLE001 - shutting down
-            pass
-
-    def _store(self, target):
-        def callback(msg):
-            with self.lock:
-                target.append((time.monotonic(), msg))
-                self.lock.notify_all()
-        return callback
-
-    def close(self):
-        import rclpy
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=2.0)
+        self.start_spinning()
 
     # -- waiting -------------------------------------------------------------------------------
-    def wait_for(self, predicate, timeout: float = 5.0, what: str = 'condition'):
-        deadline = time.monotonic() + timeout
-        with self.lock:
-            while True:
-                value = predicate()
-                if value:
-                    return value
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
-                self.lock.wait(min(left, 0.05))
-
     def wait_discovery(self, timeout: float = NODE_START_TIMEOUT_S):
         """Until the kinematics node subscribes to the commands, the monitor to the poses to
         check and the rejection notices, and both publish what the probe records; a timeout

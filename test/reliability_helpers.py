@@ -31,11 +31,10 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
-from live_helpers import (NODE_START_TIMEOUT_S, read_jsonl,  # noqa: E402,F401 - shared
-                          rejections_connected, wait_until)
+from live_helpers import (NODE_START_TIMEOUT_S, ProbeNode,  # noqa: E402,F401 - shared
+                          read_jsonl, rejections_connected, wait_until)
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TEST_DIR = os.path.dirname(os.path.abspath(__file__))
@@ -255,25 +254,19 @@ def verify_approved(rows: list[dict], commanded: dict, manipulator=None, thresho
 
 
 # -- the test process's probe --------------------------------------------------------------------
-class LightProbe:
+class LightProbe(ProbeNode):
     """A node in the test process (own context): command publishers; subscribers of
     /diagnostics (depth 100) and optionally verdict (transient local, depth 10000)."""
 
     def __init__(self, name: str, domain_id: int | None = None, verdicts: bool = True):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from geometry_msgs.msg import PoseStamped
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
 
         from cdpm_twin.nodes.safety_monitor import STREAM_QOS
 
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node(name, context=self.context)
-        self.lock = threading.Condition()
+        super().__init__(name, domain_id)
         self.verdicts: list = []
         self._verdict_by_stamp: dict = {}     # stamp text -> the latest verdict for it
         self.diagnostics: list = []
@@ -291,23 +284,7 @@ class LightProbe:
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self.node.create_subscription(DiagnosticStatus, 'verdict', self._store_verdict,
                                           latched)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - shutting down
-            pass
-
-    def _store(self, target):
-        def callback(msg):
-            with self.lock:
-                target.append((time.monotonic(), msg))
-                self.lock.notify_all()
-        return callback
+        self.start_spinning()
 
     def _store_verdict(self, msg):
         stamp = next((kv.value for kv in msg.values if kv.key == 'stamp'), None)
@@ -316,27 +293,6 @@ class LightProbe:
             if stamp is not None:
                 self._verdict_by_stamp[stamp] = msg
             self.lock.notify_all()
-
-    def close(self):
-        import rclpy
-        try:
-            self.executor.shutdown(timeout_sec=1.0)
-            self.node.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=self.context)
-            self.thread.join(timeout=2.0)
-
-    def wait_for(self, predicate, timeout: float = 5.0, what: str = 'condition'):
-        deadline = time.monotonic() + timeout
-        with self.lock:
-            while True:
-                value = predicate()
-                if value:
-                    return value
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise TimeoutError(f'timed out after {timeout} s waiting for {what}')
-                self.lock.wait(min(left, 0.05))
 
     def statuses(self, name: str, since: float = 0.0) -> list[tuple[float, object]]:
         """(arrival time, status) of every /diagnostics status called `name`."""

@@ -15,7 +15,6 @@ measured cable lengths converge to the inverse kinematics of that pose.
 """
 import os
 import subprocess
-import threading
 import time
 
 import numpy as np
@@ -26,8 +25,8 @@ from cdpm_twin.model.kinematics import inverse_kinematics
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.nodes.bringup import node_command
 from cdpm_twin.nodes.messages import actuator_names, pose_joint_state, setpoint_message
-from live_helpers import (NODE_START_TIMEOUT_S, REPO_ROOT, Twin, node_env, params_path, read_log,
-                          spawn_node, stop_process, wait_until)
+from live_helpers import (NODE_START_TIMEOUT_S, REPO_ROOT, ProbeNode, Twin, node_env, params_path,
+                          read_log, spawn_node, stop_process, wait_until)
 from domains import domain
 
 # starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
@@ -55,13 +54,10 @@ CHAIN_DOMAIN_ID = domain(9)
 TARGET_POSE = np.array([5.6, 4.7, 4.3, 0.05, -0.03, 0.08, 3.3])
 
 
-class SimProbe:
+class SimProbe(ProbeNode):
     """The test's node: publishes approved_setpoints, records measured_joint_states."""
 
     def __init__(self, domain_id: int, name: str = 'sim_robot_probe'):
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter_client import AsyncParameterClient
         from rclpy.qos import (HistoryPolicy, QoSProfile, ReliabilityPolicy,
                                qos_profile_system_default)
@@ -69,10 +65,7 @@ class SimProbe:
 
         from cdpm_twin.nodes.safety_monitor import STREAM_QOS
 
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node(f'{name}_{os.getpid()}', context=self.context)
-        self.lock = threading.Condition()
+        super().__init__(f'{name}_{os.getpid()}', domain_id)
         self.measured = []                                  # (monotonic time, msg)
         self.setpoint_pub = self.node.create_publisher(JointState, 'approved_setpoints',
                                                        STREAM_QOS)
@@ -85,29 +78,12 @@ class SimProbe:
         self.reference_pub = self.node.create_publisher(JointState, 'sim_robot_qos_reference',
                                                         qos_profile_system_default)
         self.params = AsyncParameterClient(self.node, 'sim_robot')
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        from rclpy.executors import ExternalShutdownException
-        try:
-            self.executor.spin()
-        except (ExternalShutdownException, Exception):  # noqa: BLE001 - shutting down
-            pass
+        self.start_spinning()
 
     def _on_measured(self, msg):
         with self.lock:
             self.measured.append((time.monotonic(), msg))
             self.lock.notify_all()
-
-    def close(self):
-        import rclpy
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=2.0)
 
     def wait_connected(self, timeout=NODE_START_TIMEOUT_S):
         wait_until(lambda: (self.setpoint_pub.get_subscription_count() >= 1

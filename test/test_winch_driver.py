@@ -25,8 +25,8 @@ from cdpm_twin.model.actuators import centre_pose
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.nodes.bringup import node_command
 from cdpm_twin.nodes.messages import actuator_names, pose_joint_state
-from live_helpers import (REPO_ROOT, node_env, params_path, read_log, spawn_node, stop_process,
-                          wait_until)
+from live_helpers import (REPO_ROOT, ProbeNode, node_env, params_path, read_log, spawn_node,
+                          stop_process, wait_until)
 from domains import domain
 
 pytestmark = pytest.mark.ros
@@ -56,15 +56,12 @@ def status_values(status) -> dict:
     return {kv.key: kv.value for kv in status.values}
 
 
-class DriverProbe:
+class DriverProbe(ProbeNode):
     """The test's node: sends pose_to_check, records approved_setpoints, the driver's output
     (actuator_commands) and its /diagnostics, each with the monotonic time of arrival."""
 
     def __init__(self, domain_id: int, name: str = 'driver_probe'):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
 
@@ -72,10 +69,7 @@ class DriverProbe:
                               reliability=ReliabilityPolicy.RELIABLE)
         deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                           reliability=ReliabilityPolicy.RELIABLE)
-        self.context = Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node(f'{name}_{os.getpid()}', context=self.context)
-        self.lock = threading.Lock()
+        super().__init__(f'{name}_{os.getpid()}', domain_id)
         self.outputs, self.approved, self.statuses, self.gates = [], [], [], []
         self.check_pub = self.node.create_publisher(JointState, 'pose_to_check', self.qos)
         self.node.create_subscription(JointState, 'actuator_commands',
@@ -89,22 +83,7 @@ class DriverProbe:
         from cdpm_twin.nodes.gate_state import GATE_STATE_QOS
         self.node.create_subscription(DiagnosticStatus, 'gate_state', self._store(self.gates),
                                       GATE_STATE_QOS)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self):
-        try:
-            self.executor.spin()
-        except Exception:  # noqa: BLE001 - shutting down
-            pass
-
-    def _store(self, target):
-        def callback(msg):
-            with self.lock:
-                target.append((time.monotonic(), msg))
-        return callback
+        self.start_spinning()
 
     def _on_diagnostics(self, array):
         now = time.monotonic()
@@ -128,13 +107,6 @@ class DriverProbe:
                     return status
             return None
         return wait_until(found, timeout, what=what)
-
-    def close(self):
-        import rclpy
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self.thread.join(timeout=2.0)
 
 
 def pose_at(k: int) -> np.ndarray:
