@@ -105,7 +105,7 @@ def test_graph_sees_the_package():
     graph = import_graph()
     assert len(graph) >= 60
     # one known edge of each kind: module level, relative with two dots, function level
-    assert any(t.endswith('.manipulator') for t in graph['cdpm_twin.nodes.safety_monitor'])
+    assert 'cdpm_twin.model.collision' in graph['cdpm_twin.gate.command_gate']
     assert any('.model.' in t for t in graph['cdpm_twin.tools.warm_up'])
 
 

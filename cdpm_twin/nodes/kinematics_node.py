@@ -24,7 +24,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
+from ..model.manipulator import package_share_path
 from ..analyses.redundancy import resolve_stroke
 from ..kernels import fast_check
 from ..kernels.fast_check import FastChecker
@@ -32,7 +32,8 @@ from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .gate_state import GATE_STATE_QOS, GATE_STATE_TOPIC
 from .kernel_readiness import KernelReadiness
-from .parameters import StartupError, declare_table, file_parameters
+from .parameters import (StartupError, declare_table, file_parameters, frame_id_parameter,
+                         manipulator_parameter)
 from .node_runner import spin_node
 from .messages import (REJECTION_TOPIC, MalformedCommand, PoseCommand, error_stamp,
                        parse_pose_joint_state, parse_pose_stamped, pose_message,
@@ -147,15 +148,9 @@ class KinematicsNode(Node):
     def _declare_parameters(self) -> None:
         # two tables: the stroke's range and default come from the manipulator file
         values = declare_table(self, PARAMETERS, also_known=STROKE_PARAMETERS)
-        self._manipulator_file = (values['manipulator_file']
-                                  or package_share_path('params', 'thesis_manipulator.yaml'))
-        try:
-            self._manipulator = load_manipulator(self._manipulator_file)
-        except ManipulatorFileError as error:
-            raise StartupError(f"parameter 'manipulator_file': {error}") from None
-        self._frame_id = values['frame_id']
-        if not self._frame_id:
-            raise StartupError("parameter 'frame_id': must not be empty")
+        self._manipulator_file, self._manipulator = manipulator_parameter(
+            values['manipulator_file'])
+        self._frame_id = frame_id_parameter(values['frame_id'])
         self._diagnostics_period_s = values['diagnostics_period_s']
         self._stroke_resolution = values['stroke_resolution']
         # (the first table checked the unknown keys, these among the known)

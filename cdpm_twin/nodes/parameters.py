@@ -18,6 +18,9 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 
+from ..model.manipulator import (Manipulator, ManipulatorFileError, load_manipulator,
+                                 package_share_path)
+
 
 # keys rclpy itself declares on every node
 class StartupError(Exception):
@@ -187,3 +190,21 @@ def declare_table(node, table: dict, runtime=frozenset(), also_known=(),
             raise StartupError(f"parameter '{name}': must be one of {', '.join(bounds)}, "
                                f'got {values[name]!r}')
     return values
+
+
+def manipulator_parameter(path: str) -> tuple[str, Manipulator]:
+    """The manipulator of the parameter 'manipulator_file' ('' = the thesis's, installed in
+    share/params): (the file's path, the manipulator); a bad file stops start-up naming the
+    key."""
+    path = path or package_share_path('params', 'thesis_manipulator.yaml')
+    try:
+        return path, load_manipulator(path)
+    except ManipulatorFileError as error:
+        raise StartupError(f"parameter 'manipulator_file': {error}") from None
+
+
+def frame_id_parameter(frame_id: str) -> str:
+    """The parameter 'frame_id', which must not be empty (start-up stops naming it)."""
+    if not frame_id:
+        raise StartupError("parameter 'frame_id': must not be empty")
+    return frame_id

@@ -44,7 +44,6 @@ from ..model import forward_kinematics
 from ..model.collision import collision_model
 from ..model.pose import POSE_NAMES
 from ..model.robot_description import urdf_description
-from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .gate_state import (ACTIVE, GATE_STATE_PERIOD_S, GATE_STATE_QOS, GATE_STATE_TOPIC,
@@ -54,7 +53,7 @@ from .kernel_readiness import KernelReadiness
 from .markers import safety_markers
 from .monitor_outputs import (diagnostic_status, hold_message, key_values, trajectory_message,
                               verdict_values)
-from .parameters import StartupError, declare_table
+from .parameters import StartupError, declare_table, frame_id_parameter, manipulator_parameter
 from .node_runner import spin_node
 from .publisher_watch import PublisherWatch
 from .messages import (REJECTION_TOPIC, MalformedCommand, actuator_names, client_text,
@@ -333,15 +332,9 @@ class SafetyMonitor(LifecycleNode):
                 self._table_error = error
                 raise
         values = self._table_values
-        self._manipulator_file = (values['manipulator_file']
-                                  or package_share_path('params', 'thesis_manipulator.yaml'))
-        try:
-            self._manipulator = load_manipulator(self._manipulator_file)
-        except ManipulatorFileError as error:
-            raise StartupError(f"parameter 'manipulator_file': {error}") from None
-        self._frame_id = values['frame_id']
-        if not self._frame_id:
-            raise StartupError("parameter 'frame_id': must not be empty")
+        self._manipulator_file, self._manipulator = manipulator_parameter(
+            values['manipulator_file'])
+        self._frame_id = frame_id_parameter(values['frame_id'])
         try:
             self._thresholds = thresholds_from_parameters(
                 {k: values[k] for k in THRESHOLDS}, NODE_NAME)

@@ -25,9 +25,8 @@ from sensor_msgs.msg import JointState
 
 from ..model.actuators import ActuatorFollower, centre_pose
 from ..model.kinematics import inverse_kinematics
-from ..model.manipulator import ManipulatorFileError, load_manipulator, package_share_path
 from .messages import actuator_names, parse_setpoints
-from .parameters import StartupError, declare_table
+from .parameters import StartupError, declare_table, manipulator_parameter
 from .node_runner import spin_node
 
 NODE_NAME = 'sim_robot'
@@ -113,12 +112,8 @@ class SimRobot(Node):
         self._values = values
         if not values['setpoints_topic']:
             raise StartupError("parameter 'setpoints_topic': must not be empty")
-        self._manipulator_file = (values['manipulator_file']
-                                  or package_share_path('params', 'thesis_manipulator.yaml'))
-        try:
-            self._manipulator = load_manipulator(self._manipulator_file)
-        except ManipulatorFileError as error:
-            raise StartupError(f"parameter 'manipulator_file': {error}") from None
+        self._manipulator_file, self._manipulator = manipulator_parameter(
+            values['manipulator_file'])
         manip = self._manipulator
         problem = self._slack_problem(values['slack_cable'])
         if problem:
