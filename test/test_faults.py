@@ -169,6 +169,30 @@ def suite(tmp_path_factory):
         system.close()
 
 
+def wait_recorder_drained(s, quiet_s: float = 0.5, timeout_s: float = 10.0) -> dict:
+    """The last stream row once the approved recorder's rows have not grown for quiet_s."""
+    deadline = time.monotonic() + timeout_s
+    count, since = len(s.stream_rows()), time.monotonic()
+    while time.monotonic() - since < quiet_s:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f'the recorder still receiving approvals after {timeout_s} s '
+                               'with the monitor dead')
+        time.sleep(0.05)
+        now = len(s.stream_rows())
+        if now != count:
+            count, since = now, time.monotonic()
+    return s.stream_rows()[-1]
+
+
+def restart_killed(s) -> None:
+    """Start again the gate nodes this test SIGKILLed and left dead (it failed between a kill
+    and the restart), so that the next tests of the module meet a running suite."""
+    if s.kinematics.poll() is not None:
+        s.start_kinematics()
+    if s.monitor.poll() is not None:
+        s.start_monitor()
+
+
 def test_kill_each_node_under_a_1khz_stream(suite):
     s = suite
     s.wait_monitor_ready()
@@ -200,17 +224,19 @@ def test_kill_each_node_under_a_1khz_stream(suite):
         shm_before = shm_files()
         kill9(s.monitor)
         t_dead = time.monotonic()
-        time.sleep(0.3)
-        last_before = s.stream_rows()[-1]
+        # the approvals the monitor published before it died, all received: the recorder's
+        # rows stop growing (on a loaded 2-core machine it can lag the monitor by > 0.2 s)
+        last_before = wait_recorder_drained(s)
         leftovers = set(stale_shm_segments())
         figures['stale_shm_segments'] = len(leftovers)
         assert leftovers & shm_before, 'SIGKILL left no shared-memory segment of a dead owner'
         state = json.load(open(s.state_file, encoding='utf-8'))
         k_state = stream_index(state['stamp'])[0]
         k_last = stream_index(last_before['stamp'])[0]
-        # the state is the monitor's last approval: the last one the recorder got, or one
-        # still on its way when the monitor died (at 1 kHz the approvals a loaded 2-core
-        # machine has in flight: up to 0.2 s of the stream)
+        # the state is the monitor's last approval: the last one the recorder got, or one the
+        # monitor wrote and had not yet sent (or DDS had not yet delivered) when it died (the
+        # state is written before the approval is published; at 1 kHz the approvals a loaded
+        # 2-core machine has in flight: up to 0.2 s of the stream)
         assert k_last <= k_state <= k_last + 200, (k_last, k_state)
         assert np.allclose(state['pose'], stream_pose(k_state), rtol=0, atol=1e-12)
         assert len(s.stream_rows()) == len([r for r in s.rows()
@@ -245,6 +271,7 @@ def test_kill_each_node_under_a_1khz_stream(suite):
         s.assert_alive()
     finally:
         stop(streamer)
+        restart_killed(s)
     time.sleep(1.0)
     stop(s.bag_recorder)
     s.bag_recorder = None
