@@ -296,8 +296,10 @@ def test_kill_each_node_under_a_1khz_stream(suite):
 def test_restarted_monitor_checks_the_motion_from_the_last_approved_pose(suite):
     s = suite
     s.wait_monitor_ready()
-    last = s.stream_rows()[-1]
-    home = stream_pose(stream_index(last['stamp'])[0])
+    # the monitor's own last approval (its state file), not the recorder's last row: a row
+    # the recorder lost or has yet to write would make "home" a jump along no approved path
+    with open(s.state_file, encoding='utf-8') as stream:
+        home = np.array(json.load(stream)['pose'], dtype=float)
     verdict = s.command(home, (9000, 1))
     assert verdict.message == 'approved', verdict.message
     # the verdict may overtake the setpoint (separate writers): kill only once it arrived
