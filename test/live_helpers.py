@@ -323,6 +323,18 @@ def verdict_values(status) -> dict:
     return {kv.key: kv.value for kv in status.values}
 
 
+def outputs_matched(node, outputs_status, topic: str = 'approved_setpoints',
+                    subscriber: str | None = None) -> bool:
+    """The monitor's 'outputs' status reports `topic` matched by every subscriber the graph
+    (seen from `node`) lists, `subscriber` (a node name) among them: a volatile message
+    published before that is lost for the late ones."""
+    subscribers = node.get_subscriptions_info_by_topic('/' + topic.lstrip('/'))
+    if not subscribers or (subscriber is not None
+                           and not any(info.node_name == subscriber for info in subscribers)):
+        return False
+    return int(status_values(outputs_status)[topic]) >= len(subscribers)
+
+
 def status_values(status) -> dict:
     return verdict_values(status)
 

@@ -31,6 +31,7 @@ from cdpm_twin.bag_io.recover import recover_bag
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import check_poses
 from cdpm_twin.nodes.messages import pose_joint_state, stamp_text
+from live_helpers import outputs_matched
 from reliability_helpers import (MONITOR_STATUS, REPO_ROOT, LightProbe,
                                  approved_rows, kill9, module_domain, read_jsonl, read_log,
                                  shm_files, spawn, spawn_approved_recorder, spawn_kinematics,
@@ -135,10 +136,9 @@ class Suite:
         """Until the (restarted) monitor's approved_setpoints publisher is matched by every
         subscriber in the graph: an approval published before that is lost for the
         subscriber (volatile durability), as it would be for an actuator still connecting."""
-        def matched(status):
-            wanted = self.probe.node.count_subscribers('approved_setpoints')
-            return wanted >= 1 and int(values(status)['approved_setpoints']) >= wanted
-        self.probe.wait_status(MONITOR_STATUS + 'outputs', matched, timeout=timeout,
+        self.probe.wait_status(MONITOR_STATUS + 'outputs',
+                               lambda status: outputs_matched(self.probe.node, status),
+                               timeout=timeout,
                                since=time.monotonic())
 
     def command(self, pose, stamp, timeout=10.0):

@@ -26,7 +26,7 @@ from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.nodes.bringup import node_command
 from cdpm_twin.nodes.messages import actuator_names, pose_joint_state, setpoint_message
 from live_helpers import (NODE_START_TIMEOUT_S, REPO_ROOT, ProbeNode, Twin, node_env, params_path,
-                          read_log, spawn_node, status_values, stop_process, wait_until)
+                          outputs_matched, read_log, spawn_node, stop_process, wait_until)
 from domains import domain
 
 # starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase
@@ -311,13 +311,9 @@ def test_chain_pose_command_gate_sim_robot(tmp_path):
         # the monitor's approved_setpoints publisher matched by sim_robot (and every other
         # subscriber): an approval published before that is lost for it (volatile), as for
         # an actuator still connecting
-        node = twin.probe.node
-
-        def sim_matched(status):
-            subscribers = node.get_subscriptions_info_by_topic('/approved_setpoints')
-            return (any(info.node_name == 'sim_robot' for info in subscribers)
-                    and int(status_values(status)['approved_setpoints']) >= len(subscribers))
-        twin.probe.wait_status('/safety_monitor: outputs', sim_matched,
+        twin.probe.wait_status('/safety_monitor: outputs',
+                               lambda st: outputs_matched(twin.probe.node, st,
+                                                          subscriber='sim_robot'),
                                timeout=NODE_START_TIMEOUT_S, since=time.monotonic())
         twin.probe.pose_pub.publish(pose_joint_state(pose, stamp))
         verdict = twin.probe.wait_verdict(stamp_text(stamp), 10.0)
