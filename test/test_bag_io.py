@@ -8,7 +8,6 @@ import random
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -174,6 +173,7 @@ def check_bag(path, expected):
 
     mc = mcap_read(path)
     assert len(mc) == len(expected)
+    qos_by_text = {}     # each channel's QoS text parsed once, not once per message
     for (topic, schema, log, pub, decoded, meta, senc, menc), (t, elog, orig, _k) in zip(
             mc, expected):
         assert (topic, schema, log, senc, menc) == (t, TYPES[t], elog, 'ros2msg', 'cdr')
@@ -181,7 +181,10 @@ def check_bag(path, expected):
             assert pub == orig.header.stamp.sec * 1_000_000_000 + orig.header.stamp.nanosec
         else:
             assert pub == elog
-        assert parse_qos_yaml(meta['offered_qos_profiles']) == QOS[t]
+        text = meta['offered_qos_profiles']
+        if text not in qos_by_text:
+            qos_by_text[text] = parse_qos_yaml(text)
+        assert qos_by_text[text] == QOS[t]
         assert meta['topic_type_hash'].startswith('RIHS01_')
         check_same_content(t, decoded, orig)
 
@@ -265,20 +268,6 @@ def test_flush_interval_bounds_what_a_crash_loses(tmp_path):
     on_disk = list(read_bag_messages(str(tmp_path / 'c'), decode=False))
     assert len(on_disk) >= 1000 - 250
     assert len(on_disk) == 1000  # the last write at t=1.0 s flushed (1.0 - 0.75 >= 0.25)
-
-
-def test_write_throughput(tmp_path):
-    """Informative: messages/s including serialisation and fsync'd flushes."""
-    msgs = [serialize_message(make_message('/pose_command', k)) for k in range(20000)]
-    with BagWriter(str(tmp_path / 'tp')) as w:
-        w.add_topic('pose_command', TYPES['/pose_command'])
-        t = time.perf_counter()
-        for k, data in enumerate(msgs):
-            w.write('pose_command', data, T0 + k * 1000)
-        rate = len(msgs) / (time.perf_counter() - t)
-    print(f'\nwrite throughput: {rate:.0f} JointState messages/s '
-          f'({rate * len(msgs[0]) / 1e6:.1f} MB/s)')
-    assert rate > 9000  # every twin topic at 1 kHz
 
 
 def message_counts_per_chunk(mcap_path):

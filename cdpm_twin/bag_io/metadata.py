@@ -14,7 +14,7 @@ from typing import Any, Dict, List, Optional
 
 import yaml
 
-from .qos import normalise_qos_list
+from .qos import load_yaml, normalise_qos_list
 
 METADATA_FILE = 'metadata.yaml'
 METADATA_KEY = 'rosbag2_bagfile_information'   #: metadata.yaml's only top-level key
@@ -126,7 +126,7 @@ def read_metadata(bag_dir: str) -> Optional[Dict[str, Any]]:
     path = os.path.join(bag_dir, METADATA_FILE)
     try:
         with open(path, encoding='utf-8') as f:
-            data = yaml.safe_load(f)
+            data = load_yaml(f)
         return data[METADATA_KEY]
     except (OSError, yaml.YAMLError, KeyError, TypeError):
         return None

@@ -85,11 +85,22 @@ def dump_qos_yaml(profiles: Iterable[Mapping[str, Any]]) -> str:
     return yaml.safe_dump(profiles, default_flow_style=False, sort_keys=False).strip()
 
 
+# libyaml's safe loader where PyYAML has it (its wheels do): the same documents as
+# yaml.SafeLoader about 10x faster; reading a bag parses each channel's QoS text and the
+# metadata, which dominated reading a small bag
+_YAML_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
+def load_yaml(document):
+    """`yaml.safe_load` of a str or a text stream, with libyaml when available."""
+    return yaml.load(document, Loader=_YAML_LOADER)
+
+
 def parse_qos_yaml(text: str) -> List[QosDict]:
     """Inverse of :func:`dump_qos_yaml`; '' gives []."""
     if not text or not text.strip():
         return []
-    data = yaml.safe_load(text)
+    data = load_yaml(text)
     if isinstance(data, str):  # rosbag2 <= v8 stored a YAML string inside YAML
-        data = yaml.safe_load(data)
+        data = load_yaml(data)
     return normalise_qos_list(data or [])

@@ -18,14 +18,13 @@ import sys
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Sequence, Tuple
 
-import yaml
 from mcap.reader import make_reader
 from mcap.records import Message
 
 from .metadata import (METADATA_KEY, RECORD_KEY, RECORD_NAME, FileInfo, TopicInfo,
                        build_metadata, read_metadata, serialize_metadata, write_metadata)
 from .msgdefs import message_definition
-from .qos import parse_qos_yaml
+from .qos import load_yaml, parse_qos_yaml
 from .reader import MAGIC, ScanState, bag_files, file_summary_ok, scan_mcap
 from .writer import DEFAULT_CHUNK_SIZE, McapFile
 
@@ -141,7 +140,7 @@ def rosbag2_record_ok(path: str) -> bool:
         if not records:
             return False
         for m in records:
-            node = yaml.safe_load(m.metadata.get(RECORD_KEY, ''))
+            node = load_yaml(m.metadata.get(RECORD_KEY, ''))
             if not isinstance(node, dict) or 'version' not in node or METADATA_KEY in node:
                 return False
         return True
