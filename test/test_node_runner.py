@@ -81,11 +81,13 @@ from sensor_msgs.msg import JointState
 from cdpm_twin.nodes.draining import DrainingSubscription
 from cdpm_twin.nodes.node_runner import spin_nodes
 
+LANE = sys.argv[1]
+
 class Drainer(Node):
     def __init__(self):
-        super().__init__('clean_stop_probe')
-        self.echo = self.create_publisher(JointState, 'clean_stop_echo', 10)
-        self.commands = DrainingSubscription(self, JointState, 'clean_stop_commands',
+        super().__init__(f'clean_stop_probe_{LANE}')
+        self.echo = self.create_publisher(JointState, f'clean_stop_echo_{LANE}', 10)
+        self.commands = DrainingSubscription(self, JointState, f'clean_stop_commands_{LANE}',
                                              self.on_command)
         self.create_timer(0.01, lambda: self.echo.publish(JointState()))
 
@@ -93,14 +95,19 @@ class Drainer(Node):
         sum(range(200))          # some work, so that a signal can land in the callback
         self.echo.publish(msg)
 
-sys.exit(spin_nodes([Drainer], 'clean_stop_probe'))
+sys.exit(spin_nodes([Drainer], f'clean_stop_probe_{LANE}'))
 '''
 STOP_RUNS = 20
+# probes stopped side by side, each on a lane (topic) of its own: 5 rounds of 4 stops. Most
+# of a stop's time is the probe's start-up and discovery, which overlap; each stop still
+# has its own stream, signal timing and exit code.
+LANES = 4
 
 
 def test_sigint_under_a_command_stream_stops_cleanly_every_time():
     import threading
     import time
+    from concurrent.futures import ThreadPoolExecutor
 
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -109,42 +116,57 @@ def test_sigint_under_a_command_stream_stops_cleanly_every_time():
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
     node = rclpy.create_node('clean_stop_streamer', context=context)
-    commands = node.create_publisher(JointState, 'clean_stop_commands',
-                                     QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    lanes = [node.create_publisher(JointState, f'clean_stop_commands_{k}', qos)
+             for k in range(LANES)]
     streaming = threading.Event()
     streaming.set()
 
     def stream():
         while streaming.is_set():
-            commands.publish(JointState(name=['a'], position=[1.0]))
+            for commands in lanes:
+                commands.publish(JointState(name=['a'], position=[1.0]))
             time.sleep(0.001)
+
+    def stop_one(run: int, lane: int) -> str | None:
+        """Start a probe on `lane`, SIGINT it (twice on odd runs) under the stream; a
+        failure's description, or None for a clean stop."""
+        commands = lanes[lane]
+        proc = start([sys.executable, '-c', DRAINING_NODE, str(lane)], env=env,
+                     stdout=subprocess.PIPE)
+        deadline = time.monotonic() + 60
+        # until the node takes the stream (then its callbacks run when SIGINT comes)
+        while commands.get_subscription_count() < 1 and proc.poll() is None:
+            if time.monotonic() > deadline:
+                proc.kill()
+                return f'run {run}: the probe node never subscribed'
+            time.sleep(0.02)
+        time.sleep(0.2 + 0.05 * (run % 5))     # vary where in its work the signal lands
+        proc.send_signal(signal.SIGINT)
+        if run % 2:
+            # a second one while it stops (Ctrl-C reaches the whole process group, then
+            # bringup sends its own): still a clean stop
+            time.sleep(0.01 * (run % 7))
+            proc.send_signal(signal.SIGINT)
+        output = proc.communicate(timeout=30)[0].decode(errors='replace')
+        # the lane's next run must not count the old (dead) subscription as the new one
+        while commands.get_subscription_count() > 0:
+            if time.monotonic() > deadline + 30:
+                return f'run {run}: the old subscription stayed'
+            time.sleep(0.02)
+        if proc.returncode != 0 or 'FATAL' in output or 'Traceback' in output:
+            return f'run {run}: exit {proc.returncode}\n{output[-1500:]}'
+        return None
 
     thread = threading.Thread(target=stream, daemon=True)
     thread.start()
-    failures = []
     try:
-        for run in range(STOP_RUNS):
-            proc = start([sys.executable, '-c', DRAINING_NODE], env=env,
-                         stdout=subprocess.PIPE)
-            deadline = time.monotonic() + 30
-            # until the node takes the stream (then its callbacks run when SIGINT comes)
-            while commands.get_subscription_count() < 1 and proc.poll() is None:
-                assert time.monotonic() < deadline, 'the probe node never subscribed'
-                time.sleep(0.02)
-            time.sleep(0.2 + 0.05 * (run % 5))     # vary where in its work the signal lands
-            proc.send_signal(signal.SIGINT)
-            if run % 2:
-                # a second one while it stops (Ctrl-C reaches the whole process group,
-                # then bringup sends its own): still a clean stop
-                time.sleep(0.01 * (run % 7))
-                proc.send_signal(signal.SIGINT)
-            output = proc.communicate(timeout=30)[0].decode(errors='replace')
-            if proc.returncode != 0 or 'FATAL' in output or 'Traceback' in output:
-                failures.append(f'run {run}: exit {proc.returncode}\n{output[-1500:]}')
-            # the next run must not count the old (dead) subscription as the new one
-            while commands.get_subscription_count() > 0:
-                assert time.monotonic() < deadline + 30, 'the old subscription stayed'
-                time.sleep(0.02)
+        # a thread per lane, each running its lane's stops one after another
+        with ThreadPoolExecutor(LANES) as pool:
+            per_lane = pool.map(lambda lane: [stop_one(run, lane)
+                                              for run in range(lane, STOP_RUNS, LANES)],
+                                range(LANES))
+            failures = [f for lane in per_lane for f in lane if f]
     finally:
         streaming.clear()
         thread.join(timeout=2)
