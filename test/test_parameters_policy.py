@@ -77,6 +77,7 @@ def _start_every_node(tmp_path, domain_id, section_of):
 
 
 @pytest.mark.ros
+@pytest.mark.timing_free     # starts nodes; no figure depends on CPU headroom
 def test_every_node_refuses_an_unknown_key_of_its_own_section_naming_it(tmp_path, request):
     """A key meant for the node (its own section) that it does not know: exit 2, one line
     naming the key, no traceback; the same in every node process."""
@@ -98,6 +99,7 @@ def test_every_node_refuses_an_unknown_key_of_its_own_section_naming_it(tmp_path
 
 
 @pytest.mark.ros
+@pytest.mark.timing_free     # starts nodes; no figure depends on CPU headroom
 def test_every_node_ignores_an_unknown_key_of_a_shared_section(tmp_path, request):
     """The same key in a shared `/**` section (keys for other nodes of a suite): every node
     starts, says it ignored it, and stops normally (exit 0) on SIGINT (replay: after its
@@ -127,6 +129,7 @@ def test_every_node_ignores_an_unknown_key_of_a_shared_section(tmp_path, request
 
 
 @pytest.mark.ros
+@pytest.mark.timing_free     # starts nodes; no figure depends on CPU headroom
 def test_kinematics_node_refuses_a_safety_file_without_the_monitors_section(tmp_path):
     """The kinematics node reads the monitor's thresholds from the monitor's file as the
     monitor would (file_parameters); a file that gives the monitor nothing stops it, naming

@@ -287,6 +287,7 @@ def test_keeps_up_with_every_twin_topic_at_1khz(tmp_path, ros_node, executor):
     assert counts == {('/' + t).replace('//', '/'): n for t in TWIN_TOPICS}
 
 
+@pytest.mark.timing_free     # starts nodes; no figure depends on CPU headroom
 def test_existing_output_dir_is_refused_with_a_clear_message(tmp_path):
     out = tmp_path / 'exists'
     out.mkdir()
@@ -299,6 +300,7 @@ def test_existing_output_dir_is_refused_with_a_clear_message(tmp_path):
     assert os.listdir(out) == []
 
 
+@pytest.mark.timing_free     # no node at all
 def test_params_file_matches_the_built_in_defaults():
     from cdpm_twin.nodes.recorder import DEFAULTS, load_defaults
     assert load_defaults(os.path.join(REPO_ROOT, 'params', 'recorder.yaml')) == DEFAULTS

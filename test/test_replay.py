@@ -161,6 +161,7 @@ def test_loop_until_sigint_exits_0(bag):
     assert got[200:300] == [command(k) for k in range(100)]  # second pass starts over
 
 
+@pytest.mark.timing_free     # starts nodes; no figure depends on CPU headroom
 def test_replay_rejects_a_missing_bag(tmp_path):
     rc, out = run_replay(str(tmp_path / 'nope'), timeout=30)
     assert rc == 2 and 'no bag' in out

@@ -371,6 +371,7 @@ def test_without_gate_state_nothing_is_output(tmp_path):
         assert stop_process(driver) == 0, read_log(driver)[-3000:]
 
 
+@pytest.mark.timing_free     # starts nodes; no figure depends on CPU headroom
 @pytest.mark.parametrize('args, key', [
     (['-p', 'gate_timeout_s:=0.0'], 'gate_timeout_s'),
     (['-p', 'gate_timeout_s:=nan'], 'gate_timeout_s'),
