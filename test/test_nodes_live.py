@@ -9,6 +9,7 @@ process records approved_setpoints and checks every message against the model it
 (cable_1/cable_5 and cable_4/cable_8); b is force-closure singular from step 126 to 201; a is
 safe throughout.
 """
+import collections
 import os
 import signal
 import time
@@ -196,7 +197,9 @@ def test_trajectory_a_burst_all_approved(twin):
     unsafe = sum(int(np.sum(~check_poses(MANIP, poses_of(n), thresholds).safe)) for n in 'db')
     assert unsafe == 65 + 76
     # d's 9 tunnelled poses (93-101) are vetoed too, for the motion from pose 27
-    assert int(counts['vetoed']) == unsafe + 9
+    veto_kinds = collections.Counter(v.message[:60] for _, v in twin.probe.verdicts
+                                     if v.message.startswith('veto'))
+    assert int(counts['vetoed']) == unsafe + 9, veto_kinds
     assert int(counts['approved']) >= 101 + 201 + 201 - unsafe - 9   # plus the warm-up(s)
     assert int(counts['rejected']) == 0
     print(f'\nburst of {len(poses)} commands: sent in {sent - start:.3f} s, all checked after '
