@@ -3,14 +3,16 @@
 The install in its new prefix shares the numba cache that the set-up filled for the source
 tree (`kernels.numba_cache` keys it on the sources, not on their path): the monitor started from
 it reports ready and approves a command within seconds; the times are printed (a benchmark
-figure, not asserted). With an empty cache the monitor comes up at once, says on /diagnostics
-and in its verdicts that it is compiling, approves nothing meanwhile, then approves.
+figure, not asserted). With kernels missing from the cache the monitor comes up at once, says
+on /diagnostics and in its verdicts that it is compiling, approves nothing meanwhile, then
+approves.
 
 ros2cli is not on PyPI, so the test makes ros2 run's own lookup: ament_index_python's
 get_package_prefix('cdpm_twin') on an AMENT_PREFIX_PATH that holds the colcon install, then
 <prefix>/lib/cdpm_twin/<executable>.
 """
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -281,12 +283,34 @@ def test_monitor_from_a_new_prefix_is_ready_and_approves(install, tmp_path):
           f'first approval {first_approval_s:.2f} s after start')
 
 
+def _cache_without_the_motion_kernels(tmp_path) -> str:
+    """A CDPM_TWIN_CACHE_DIR holding a copy of the set-up's kernel cache without the motion
+    check's kernels (and without the batch kernels, which the monitor does not use).
+
+    The monitor then compiles the motion kernels (about half of a cold start's minute) and
+    loads the rest: the same path as from an empty cache (one kernel module missing is a cold
+    start: compile in the background, say so, approve nothing until ready) at half the CPU."""
+    from cdpm_twin.kernels.numba_cache import cache_root
+    source = cache_root()
+    copy_root = tmp_path / 'partly_cold_cache'
+
+    def left_out(folder, names):
+        if os.path.abspath(folder) != os.path.abspath(source):
+            return []
+        return [n for n in names if n.startswith(('motion', 'batch_check', '_batch_generated'))]
+
+    shutil.copytree(source, copy_root / os.path.basename(source), ignore=left_out)
+    return str(copy_root)
+
+
 @pytest.mark.ros
-def test_monitor_with_a_cold_cache_says_it_compiles_and_approves_nothing(install, tmp_path):
+def test_monitor_with_kernels_missing_from_the_cache_says_it_compiles_and_approves_nothing(
+        install, tmp_path):
     _work, env = install
     probe = _MonitorProbe()
     proc, started = _start_monitor(env, tmp_path,
-                                   {'CDPM_TWIN_CACHE_DIR': str(tmp_path / 'empty_cache')})
+                                   {'CDPM_TWIN_CACHE_DIR': _cache_without_the_motion_kernels(
+                                       tmp_path)})
     try:
         probe.spin_until(lambda: probe.kernel_statuses, 60, proc, 'a kernels status')
         first_status_s = probe.kernel_statuses[0][0] - started
@@ -312,5 +336,6 @@ def test_monitor_with_a_cold_cache_says_it_compiles_and_approves_nothing(install
         probe.close()
         log = _stop(proc, tmp_path)
     assert 'compiling numba kernels' in log and 'compiled in' in log, log[-2000:]
-    print(f'\nsafety_monitor with an empty kernel cache: first status {first_status_s:.2f} s, '
+    print(f'\nsafety_monitor without its motion kernels in the cache: first status '
+          f'{first_status_s:.2f} s, '
           f'ready (compiled) {ready_s:.1f} s after start')
