@@ -31,6 +31,15 @@ def thresholds():
 
 
 @pytest.fixture(scope='module')
+def checker(manip, thresholds):
+    """The compiled check (what the kinematics node resolves strokes with): the long
+    trajectories below are resolved with it and checked with the numpy reference;
+    test_given_strokes... and test_compiled_check... show that both resolve alike."""
+    from cdpm_twin.kernels.fast_check import FastChecker
+    return FastChecker(manip, thresholds)
+
+
+@pytest.fixture(scope='module')
 def rotation_poses():
     """Simulations c/d without s23: phi_x = (k - 1) pi / 800, k = 1..101, at (5, 5, 5)."""
     poses = np.zeros((101, 7))
@@ -69,13 +78,14 @@ def test_margin_is_positive_exactly_where_the_safety_check_passes(manip, thresho
         rd.MarginScales(clearance_m=0.0)
 
 
-def test_thesis_a_6dof_descent_is_safe_at_every_step(manip, thresholds):
+def test_thesis_a_6dof_descent_is_safe_at_every_step(manip, thresholds, checker):
     trajectory = load_trajectory(os.path.join(DATA, 'thesis_a_6dof.yaml'))
     poses = trajectory.poses()
     assert poses.shape == (201, 7) and np.all(np.isnan(poses[:, 6]))
     assert poses[0, 2] == 4.5 and poses[-1, 2] == 0.5
     for method in ('plan', 'greedy'):
-        resolved = rd.resolve_trajectory_strokes(manip, poses, thresholds, method=method)
+        resolved = rd.resolve_trajectory_strokes(manip, poses, thresholds, method=method,
+                                                 checker=checker)
         assert np.array_equal(resolved[:, :6], poses[:, :6])
         strokes = resolved[:, 6]
         assert np.all((strokes >= 2.0) & (strokes <= 4.0))
@@ -106,8 +116,10 @@ def test_rotation_beyond_the_s23_4_collision(manip, thresholds):
 
 @pytest.mark.parametrize('method', ['plan', 'greedy'])
 def test_rotation_c_d_is_safe_wherever_a_stroke_is_reachable(manip, thresholds, rotation_poses,
-                                                             rotation_any_safe, method):
-    resolved = rd.resolve_trajectory_strokes(manip, rotation_poses, thresholds, method=method)
+                                                             rotation_any_safe, method,
+                                                             checker):
+    resolved = rd.resolve_trajectory_strokes(manip, rotation_poses, thresholds, method=method,
+                                             checker=checker)
     strokes = resolved[:, 6]
     assert np.max(np.abs(np.diff(strokes))) <= STEP + 1e-9
     report = check_poses(manip, resolved, thresholds)
@@ -136,7 +148,7 @@ def test_independent_resolution_is_safe_wherever_any_stroke_is(manip, thresholds
     assert np.array_equal(report.safe, rotation_any_safe)
 
 
-def test_given_strokes_are_kept_and_reached_within_the_step_limit(manip, thresholds):
+def test_given_strokes_are_kept_and_reached_within_the_step_limit(manip, thresholds, checker):
     poses = np.zeros((61, 7))
     poses[:, 0:3] = 5.0
     poses[:, 3] = np.linspace(0.0, 0.2, 61)
@@ -149,6 +161,11 @@ def test_given_strokes_are_kept_and_reached_within_the_step_limit(manip, thresho
         assert resolved[0, 6] == 4.0 and resolved[40, 6] == 2.5
         assert np.max(np.abs(np.diff(resolved[:, 6]))) <= 0.05 + 1e-9
         assert check_poses(manip, resolved, thresholds).safe.all(), method
+        # the compiled check resolves the same strokes (the trajectories above use it)
+        compiled = rd.resolve_trajectory_strokes(manip, poses, thresholds,
+                                                 max_stroke_step_m=0.05, method=method,
+                                                 checker=checker)
+        np.testing.assert_allclose(compiled[:, 6], resolved[:, 6], rtol=0, atol=1e-12)
     bad = np.array([[5, 5, 5, 0, 0, 0, 2.0], [5, 5, 5, 0, 0, 0, np.nan],
                     [5, 5, 5, 0, 0, 0, 4.0]])
     with pytest.raises(ValueError, match='too far apart'):

@@ -291,7 +291,7 @@ def _check_fixed_gaps(poses: np.ndarray, free: np.ndarray, step: float) -> None:
                 f'max_stroke_step_m = {step:g} m over {b - a} steps')
 
 
-def _plan(manipulator, poses, free, thresholds, step, samples, scales):
+def _plan(manipulator, poses, free, thresholds, step, samples, scales, checker):
     """Dynamic programme over a stroke grid; see module docstring. Returns strokes (n,)."""
     s_min, s_max = _stroke_range(manipulator)
     span = s_max - s_min
@@ -303,7 +303,7 @@ def _plan(manipulator, poses, free, thresholds, step, samples, scales):
     grid = np.linspace(s_min, s_max, count)
     index = np.flatnonzero(free)
     terms = evaluate_strokes(manipulator, poses[index, :6], np.broadcast_to(grid, (len(index),
-                             count)), thresholds, scales)
+                             count)), thresholds, scales, checker)
     score = terms.score.reshape(len(index), count)
     safe = terms.safe.reshape(len(index), count)
     n = len(poses)
@@ -344,7 +344,7 @@ def _plan(manipulator, poses, free, thresholds, step, samples, scales):
     return out
 
 
-def _greedy(manipulator, poses, free, thresholds, step, samples, scales):
+def _greedy(manipulator, poses, free, thresholds, step, samples, scales, checker):
     """Pose after pose with `resolve_stroke`, the window also kept within reach of the next
     given stroke. Returns strokes (n,)."""
     n = len(poses)
@@ -364,7 +364,7 @@ def _greedy(manipulator, poses, free, thresholds, step, samples, scales):
                 low = high = min(max(target, low), high)
         stroke, terms = resolve_strokes(manipulator, poses[k:k + 1, :6], thresholds, low=low,
                                         high=high, samples=samples if high > low else 1,
-                                        scales=scales)
+                                        scales=scales, checker=checker)
         out[k] = stroke[0]
         previous = float(stroke[0])
     return out
@@ -374,14 +374,16 @@ def resolve_trajectory_strokes(manipulator: Manipulator, poses,
                                thresholds: SafetyThresholds | None = None,
                                max_stroke_step_m: float | None = DEFAULT_MAX_STROKE_STEP_M,
                                samples: int = DEFAULT_SAMPLES, method: str = 'plan',
-                               scales: MarginScales | None = None) -> np.ndarray:
+                               scales: MarginScales | None = None,
+                               checker=None) -> np.ndarray:
     """Poses (n, 7) with every NaN stroke replaced by a chosen s23 (m); given strokes are kept.
 
     Consecutive strokes (given or chosen) differ by at most max_stroke_step_m (m per pose;
     None: no limit, each pose independently). method 'plan' (default) optimises the whole
     sequence (module docstring; stroke resolution: the grid spacing, at most half the step
     limit and at most range / (samples - 1)); 'greedy' chooses pose after pose as an online
-    node would. Raises ValueError when two given strokes cannot be joined within the limit.
+    node would. checker: optional FastChecker (see `evaluate_strokes`). Raises ValueError
+    when two given strokes cannot be joined within the limit.
     """
     poses = np.array(poses, dtype=float)
     free = _free_mask(poses)
@@ -401,10 +403,10 @@ def resolve_trajectory_strokes(manipulator: Manipulator, poses,
         _check_fixed_gaps(poses, free, max_stroke_step_m)
     if max_stroke_step_m is None:
         strokes, _ = resolve_strokes(manipulator, poses[free, :6], thresholds, samples=samples,
-                                     scales=scales)
+                                     scales=scales, checker=checker)
         poses[free, 6] = strokes
         return poses
     solver = _plan if method == 'plan' else _greedy
     poses[:, 6] = solver(manipulator, poses, free, thresholds, float(max_stroke_step_m),
-                         samples, scales)
+                         samples, scales, checker)
     return poses
