@@ -1,7 +1,10 @@
 """The reference model of the manipulator in numpy, the specification in code (no rclpy,
-no numba kernels of its own but segments' distance kernel): frames, poses, kinematics,
-collision, statics, loads, the one safety check, forward kinematics, redundancy's
-margins, the tolerances of every copy. Importing the package registers the source-keyed
-numba cache (`kernels.numba_cache`) before any kernel is defined.
+no numba kernels of its own but segments' distance kernel, inlined into its callers): frames,
+poses, kinematics, collision, statics, loads, the one safety check, forward kinematics,
+redundancy's margins, the tolerances of every copy.
+
+The source-keyed numba cache is registered by the packages that define cached kernels
+(`kernels`, `analyses`), not here: a node that only needs the manipulator's parameters (the
+recorder, sim_robot, the winch driver, replay, bringup) then starts without importing numba,
+about 1 s of CPU per process.
 """
-from ..kernels import numba_cache  # noqa: F401
