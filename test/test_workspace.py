@@ -14,7 +14,7 @@ from cdpm_twin.analyses import workspace as ws
 from cdpm_twin.model.collision import collision_model
 from cdpm_twin.model.manipulator import load_manipulator, package_share_path, thesis_manipulator
 from cdpm_twin.model.safety import SafetyThresholds, check_poses, load_thresholds
-from cdpm_twin.tools.workspace_cli import thesis_step
+from cdpm_twin.tools.workspace_summary import thesis_step
 
 
 @pytest.fixture(scope='module')
