@@ -12,7 +12,7 @@ import pytest
 
 from cdpm_twin.bag_io.reader import read_bag_messages
 from cdpm_twin.model.manipulator import package_share_path
-from cdpm_twin.tools.main_job import Listener, command_steps, run_trajectory, stamp_ns
+from cdpm_twin.tools.live_run import Listener, command_steps, run_trajectory, stamp_ns
 from domains import domain
 
 # starts nodes, but nothing here depends on CPU headroom: runs in the parallel phase

@@ -59,7 +59,7 @@ def record_through_suite(command_bag: str, out_bag: str, log_dir: str, first_pos
 
     from ..bag_io.replay import replay_bag
     from ..nodes.bringup import commissioning_parameters, start_suite
-    from .main_job import wait_for_graph
+    from .live_run import wait_for_graph
     state_file = os.path.join(log_dir, f'safety_monitor_state_{os.path.basename(out_bag)}.json')
     suite = start_suite(bag_dir=out_bag, log_dir=log_dir, node_parameters={
         'safety_monitor': commissioning_parameters(first_pose, state_file)})
