@@ -70,8 +70,10 @@ def test_replaying_a_committed_bag_reproduces_its_outputs(live, name):
     bag = package_share_path('bags', f'thesis_{name}')
     approved, clearances, verdicts = recorded_outputs(bag)
     assert approved and clearances and verdicts
+    # no robot (commissioned) and no recorder: the kinematics node is the one subscriber of
+    # the replayed commands
     run = run_trajectory(name, bag, context, listener, str(tmp), rate_factor=4.0,
-                         commission=True)
+                         commission=True, command_subscribers=1)
     out = run.outputs
     # the approvals of the commands (the holds carry the monitor's clock: not reproducible)
     commands = set(command_steps(bag))

@@ -305,12 +305,15 @@ def move_to(publisher, listener: Listener, pose, manipulator) -> bool:
 
 
 def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_dir: str,
-                   rate_factor: float, commission: bool = False) -> LiveRun:
+                   rate_factor: float, commission: bool = False,
+                   command_subscribers: int = 2) -> LiveRun:
     """Replay the trajectory's command bag through a fresh kinematics node + safety monitor.
 
     With a (simulated) robot publishing its measured state, the robot is first homed to the
     trajectory's first pose through the gate; with `commission` (no robot: the regression
-    test, the bag maker) the monitor is commissioned at that pose instead (initial_pose)."""
+    test, the bag maker) the monitor is commissioned at that pose instead (initial_pose).
+    command_subscribers: the pose_command subscribers the replay waits for (the kinematics
+    node and, in the main job, the recorder)."""
     import rclpy
     from ..bag_io.replay import replay_bag
     from ..nodes.bringup import start_node, stop_nodes
@@ -363,7 +366,7 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
         # kinematics node and recorder (the monitor hears of malformed commands from the
         # kinematics node's rejected_commands)
         replay_bag(publisher_node, bag_path, ['pose_command'], rate_factor=rate_factor,
-                   wait_for_subscribers=2, wait_timeout_s=20.0)
+                   wait_for_subscribers=command_subscribers, wait_timeout_s=20.0)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline:
             with listener.lock:
@@ -397,7 +400,7 @@ def run_trajectory(name: str, bag_path: str, context, listener: Listener, out_di
                            'clearances': dict(listener.clearances)}
         run.approved_steps.sort()
         last = max((s for s in steps if s in run.outputs['approved']), default=None)
-        if last is not None:
+        if last is not None and not commission:      # a robot to follow the last approval
             target = run.outputs['approved'][last][0]
             wait_until(lambda: listener.measured_error(target) <= HOMING_TOLERANCE_M, 10.0)
             run.final_tracking_error_m = listener.measured_error(target)
