@@ -19,11 +19,12 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from cdpm_twin.analyses import motion
+from cdpm_twin.analyses import motion_bounds, motion_reference
 from cdpm_twin.analyses.motion import (MOTION_CRITERIA, MotionChecker, check_motion,
                                        first_contact_along_path, first_contact_summary,
                                        step_rate_bounds)
 from cdpm_twin.analyses.trajectory import thesis_trajectory
+from cdpm_twin.kernels import motion_layout
 from cdpm_twin.model.collision import capsule_segments, clearances, collision_model
 from cdpm_twin.model.kinematics import (inverse_kinematics, jacobian_conditioning,
                                         jacobian_twist, structure_matrix)
@@ -452,7 +453,7 @@ def test_certified_steps_are_sound(manip, thr):
     Thresholds are set just below the figures at t (by 1e-4 .. 3e-2), where the second-order
     steps of sigma_min(J) and of the force-closure margin matter."""
     rng = np.random.default_rng(11)
-    geo = motion._geometry(manip)
+    geo = motion_bounds.motion_geometry(manip)
     model = collision_model(manip)
     every = np.arange(geo.figure_count)
     checked = {'collision': 0, 'jacobian_singular': 0, 'force_closure_singular': 0}
@@ -470,16 +471,17 @@ def test_certified_steps_are_sound(manip, thr):
                 jacobian_twist(manip, pose)).sigma_min) - gap[1],
             force_closure_margin_min=float(force_closure(structure_matrix(manip, pose)).margin)
             - gap[2])
-        ctx = motion._Context(manip, geo, x0, x1, motion._bounds(geo, x0, x1, TOL), local)
-        f, hf, hb = motion._np_evaluate(ctx, every, np.full(geo.figure_count, t))
+        bounds = motion_bounds.rate_bounds(geo, x0, x1, TOL)
+        ctx = motion_reference.StepContext(manip, geo, x0, x1, bounds, local)
+        f, hf, hb = motion_reference.evaluate_figures(ctx, every, np.full(geo.figure_count, t))
         closest = int(np.argmin(f[:model.pair_count]))
         for j in [closest, geo.figure_count - 2, geo.figure_count - 1]:
             if not f[j] > 0:
                 continue
             grid = np.linspace(max(0.0, t - hb[j]), min(1.0, t + hf[j]), 301)
-            g, _, _ = motion._np_evaluate(ctx, np.full(len(grid), j), grid)
+            g, _, _ = motion_reference.evaluate_figures(ctx, np.full(len(grid), j), grid)
             assert np.all(g > 0), (trial, j, t, hf[j], hb[j], g.min())
-            kind = motion._KIND_CRITERION[geo.kind[j]]
+            kind = motion_layout.KIND_CRITERION[geo.kind[j]]
             checked[kind] += 1
             if kind in longest:
                 longest[kind] = max(longest[kind], (hf[j] + hb[j]) / 2)

@@ -7,8 +7,7 @@ import sys
 import textwrap
 import time
 
-from cdpm_twin.analyses import motion
-from cdpm_twin.kernels import fast_check, numba_cache
+from cdpm_twin.kernels import fast_check, motion_kernel, numba_cache
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -67,7 +66,7 @@ def test_the_kernels_dependencies_are_in_their_digest():
     """fast_check inlines segments' arithmetic and freezes statics' tolerances; motion inlines
     segments' kernel: an edit of any of them must give a new cache."""
     seen = {}
-    for module in (fast_check, motion):
+    for module in (fast_check, motion_kernel):
         todo, closure = [module.__file__], set()
         while todo:
             path = os.path.abspath(todo.pop())
@@ -76,7 +75,7 @@ def test_the_kernels_dependencies_are_in_their_digest():
                 todo.extend(numba_cache._imported_files(path))
         seen[module.__name__] = {os.path.basename(p) for p in closure}
     assert {'statics.py', 'segments.py', 'collision.py'} <= seen['cdpm_twin.kernels.fast_check']
-    assert 'segments.py' in seen['cdpm_twin.analyses.motion']
+    assert 'segments.py' in seen['cdpm_twin.kernels.motion_kernel']
 
 
 def test_kernels_are_cached_outside_the_source_tree():

@@ -38,8 +38,7 @@ from ..gate.state_file import StateFile, default_state_file
 from ..gate.recent_set import RecentSet
 from ..gate.status import (check_signature, check_statuses, latency_status, measured_status,
                            measured_verdict, start_pose_status)
-from ..analyses import motion
-from ..kernels import fast_check, fk_kernel
+from ..kernels import fast_check, fk_kernel, motion_kernel
 from ..model import forward_kinematics
 from ..model.collision import collision_model
 from ..model.pose import POSE_NAMES
@@ -236,7 +235,7 @@ class SafetyMonitor(LifecycleNode):
         # from the cache: loaded here, before subscribing (the first command is not slow);
         # cold: compiled in the background while every command is vetoed as not ready
         self._kernels = KernelReadiness(self._warm_up_kernels,
-                                        (fast_check.__file__, motion.__file__,
+                                        (fast_check.__file__, motion_kernel.__file__,
                                          fk_kernel.__file__), self.get_logger())
         self._measured_pending = None                  # latest unprocessed measurement
         self._last_measured_process = -math.inf

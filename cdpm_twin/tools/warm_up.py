@@ -43,10 +43,9 @@ def _compile_part(part: str) -> None:
 
 def _kernels_cached() -> bool:
     """Every kernel module of the nodes has a cache index for its present sources."""
-    from ..analyses import motion
-    from ..kernels import fast_check, fk_kernel, numba_cache
+    from ..kernels import fast_check, fk_kernel, motion_kernel, numba_cache
     return all(numba_cache.cache_is_warm(module.__file__)
-               for module in (fast_check, motion, fk_kernel))
+               for module in (fast_check, motion_kernel, fk_kernel))
 
 
 def _compile_in_parallel(parts) -> None:
