@@ -7,9 +7,10 @@ import pytest
 import yaml
 
 from cdpm_twin.analyses.trajectory import thesis_trajectory
-from cdpm_twin.kernels import check_layout, fast_check
+from cdpm_twin.kernels import body_pose, check_layout, fast_check, small_linalg
 from cdpm_twin.kernels.fast_check import FastChecker
 from cdpm_twin.model import statics
+from cdpm_twin.model.kinematics import inverse_kinematics
 from cdpm_twin.model.manipulator import (load_manipulator, manipulator_from_dict,
                                          package_share_path, ros_parameters,
                                          thesis_manipulator)
@@ -234,11 +235,30 @@ def test_jacobi_singular_values_near_singularity():
             v, _r = np.linalg.qr(rng.normal(size=(7, 7)))
             sigma = np.geomspace(3.0, 3.0 / cond, 7)
             t = np.linalg.qr(u @ np.diag(sigma) @ v.T)[1]     # upper triangular, like T
-            fast_check._load_columns(t, 7, C)
-            fast_check._jacobi(C, 7, fast_check.ORDER_7, d, sv)
+            small_linalg.load_columns(t, 7, C)
+            small_linalg.jacobi_singular_values(C, 7, check_layout.ORDER_7, d, sv)
             exact = np.linalg.svd(t, compute_uv=False)
             assert np.max(np.abs(sv[:7] - exact)) <= 2e-15 * exact[0]
             assert abs(sv[6] - sigma[-1]) <= 4e-15 * sigma[0]
+
+
+def test_body_pose_equals_the_reference_kinematics(manipulator):
+    """body_pose (the rotation and anchor offsets every per-pose kernel builds its capsules
+    and matrices from) against kinematics.inverse_kinematics, at random poses."""
+    rng = np.random.default_rng(5)
+    poses = np.column_stack([rng.uniform(2, 8, (50, 3)), rng.uniform(-0.6, 0.6, (50, 3)),
+                             rng.uniform(1.5, 2.5, 50)])
+    kin = inverse_kinematics(manipulator, poses)
+    axis = manipulator.prismatic_axis
+    for pose, offsets, rot in zip(poses, kin.anchor_offsets_m, kin.rotation):
+        r = body_pose.body_rotation(pose, *axis)
+        assert np.allclose(np.reshape(r[:9], (3, 3)), rot, rtol=0, atol=1e-15)
+        assert np.allclose(r[9:], rot @ axis, rtol=0, atol=1e-15)
+        for k in range(manipulator.cable_count):
+            b = body_pose.anchor_offset(
+                *manipulator.anchors_local_m[k], float(manipulator.upper_mask[k]), pose[6],
+                *axis, r)
+            assert np.allclose(b, offsets[k], rtol=0, atol=1e-14)
 
 
 def test_bad_input(manipulator):

@@ -400,6 +400,24 @@ def test_numba_kernel_matches_numpy(cases):
         assert abs(s - got.xi_i[k]) <= 1e-12 and abs(t - got.xi_j[k]) <= 1e-12
 
 
+def test_compiled_squared_distance_matches_numpy(cases):
+    """kernels.segment_distance (the branch-free form every per-pose kernel uses for the
+    clearances) against the numpy reference, on the same cases: its square root equals the
+    reference distance."""
+    from cdpm_twin.kernels.segment_distance import segment_squared_distance
+    _by_kind, (a_i, b_i, a_j, b_j, _scale), _kinds = cases
+    got = segment_proximity(a_i, b_i, a_j, b_j)
+    squared = _squared_batch(segment_squared_distance, a_i, b_i, a_j, b_j)
+    assert np.max(np.abs(np.sqrt(squared) - got.distance)) <= 1e-12
+
+
+def _squared_batch(function, a_i, b_i, a_j, b_j):
+    out = np.empty(len(a_i))
+    for k in range(len(a_i)):
+        out[k] = function(*a_i[k], *b_i[k], *a_j[k], *b_j[k])
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # 4. bad input
 

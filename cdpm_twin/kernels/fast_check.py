@@ -5,12 +5,14 @@
 tolerances and verdicts: `check(pose) -> FastResult`, `check_batch(poses)` (dict of arrays),
 `check_rows(poses)` (packed rows), `safe_batch(poses)` (the verdict); `kernel='simd'` runs the
 optional kernel of `batch_check`. numpy stays the reference (test/test_fast_check.py holds the
-two to 1e-12). How the figures are computed and what is not ported: doc/design.md §7.1;
+two to 1e-12). This module holds the stages of one pose and the entry kernels; the concepts
+they are built from have a module each (`body_pose`, `segment_distance`, `small_linalg`,
+`force_closure_margin`, `tensions`, the scratch arrays `check_work`, the result
+`fast_result`). How the figures are computed and what is not ported: doc/design.md §7.1;
 timings: doc/benchmarks.md.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numba
@@ -20,18 +22,24 @@ from ..model.collision import collision_model
 from ..model.manipulator import Manipulator
 from ..model.pose import as_pose_batch
 from ..model.safety import CRITERIA, SafetyThresholds
-from ..model.tolerances import (BOUND_SLACK, CONSTRAINT_TOLERANCE, DEGENERATE_AREA_TOLERANCE,
-                                GRAM_SHIFT_SLACK, JACOBI_MAX_SWEEPS, JACOBI_TOLERANCE2,
-                                MARGIN_NOISE, PARALLEL_TOLERANCE, RANK_TOLERANCE,
-                                ZERO_ROW_TOLERANCE)
+from ..model.tolerances import BOUND_SLACK, GRAM_SHIFT_SLACK, MARGIN_NOISE, RANK_TOLERANCE
+from .body_pose import anchor_offset, body_rotation
 from .check_layout import (BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_LIMIT, BIT_WRENCH,
                            G_AXIS, G_COLUMN, G_COM2, G_COM3, G_EXT, G_FRAME, G_GRAV, G_LMAX,
                            G_LMIN, G_LOCAL, G_MASS2, G_MASS3, G_SIZE, G_SMAX, G_SMIN, G_THR_CLEAR,
-                           G_THR_FC, G_THR_SIGMA, G_TMAX, G_TMIN, G_UPPER, M_CABLES, N_VERTICES,
-                           ORDER_6, ORDER_7, O_BITS, O_CLEAR, O_COND, O_FALLBACK, O_FEASIBLE,
-                           O_LENGTH_OK, O_MARGIN, O_MIN_CLEAR, O_Q, O_RANK, O_SIGMA, O_STROKE_OK,
-                           O_TAU, O_ZETA, PAIR_A, PAIR_B, ROW_FIELDS)
+                           G_THR_FC, G_THR_SIGMA, G_TMAX, G_TMIN, G_UPPER, M_CABLES, ORDER_6,
+                           ORDER_7, O_BITS, O_CLEAR, O_FALLBACK, O_FEASIBLE, O_LENGTH_OK,
+                           O_MARGIN, O_MIN_CLEAR, O_Q, O_RANK, O_SIGMA, O_STROKE_OK, O_TAU,
+                           O_ZETA, O_COND, ROW_FIELDS)
+from .check_work import (W_C, W_CAPS, W_COL6, W_D, W_M, W_OFFSETS, W_Q, W_SOA, W_SVR, W_SVT,
+                         W_T, W_TAU, W_THETA, W_UNITS, W_W, W_Y, make_work)
+from .fast_result import FastResult
+from .force_closure_margin import sector_margin
 from .numba_cache import compile_notice
+from .segment_distance import pair_clearances
+from .small_linalg import (gram_minus_shift_is_pd, householder_qr_8x6, jacobi_singular_values,
+                           load_columns)
+from .tensions import apply_pinv, gravity_wrench, refine_tensions, tension_polygon
 
 __all__ = ['FastChecker', 'FastResult', 'ROW_FIELDS', 'rates_one', 'warm_up']
 
@@ -43,300 +51,7 @@ EXPECTED_THREADED_COMPILE = 'about 1 min'
 
 
 # ---------------------------------------------------------------------------------------------
-# Segment proximity: port of segments.segment_distance_kernel (same operation order).
-
-@numba.njit(**_INLINE)
-def _project(px, py, pz, cx, cy, cz, vx, vy, vz, vv):
-    dot = (px - cx) * vx + (py - cy) * vy + (pz - cz) * vz
-    t = dot / vv if vv > 0.0 else 0.0
-    return min(max(t, 0.0), 1.0)
-
-
-@numba.njit(**_INLINE)
-def _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, s, t):
-    dx = (cx + t * vx) - (ax + s * ux)
-    dy = (cy + t * vy) - (ay + s * uy)
-    dz = (cz + t * vz) - (az + s * uz)
-    return dx * dx + dy * dy + dz * dz
-
-
-@numba.njit(**_INLINE)
-def _segment_squared_distance(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
-    """delta^2 (m^2) of segments [A, B] and [C, D]: the five candidates of
-    segments.segment_distance_kernel, same arithmetic; sqrt of it is bit-identical."""
-    ux, uy, uz = bx - ax, by - ay, bz - az
-    vx, vy, vz = dx - cx, dy - cy, dz - cz
-    wx, wy, wz = cx - ax, cy - ay, cz - az
-    uu = ux * ux + uy * uy + uz * uz
-    vv = vx * vx + vy * vy + vz * vz
-    t = _project(ax + 0.0 * ux, ay + 0.0 * uy, az + 0.0 * uz, cx, cy, cz, vx, vy, vz, vv)
-    best = _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, 0.0, t)
-    t = _project(ax + 1.0 * ux, ay + 1.0 * uy, az + 1.0 * uz, cx, cy, cz, vx, vy, vz, vv)
-    best = min(best, _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, 1.0, t))
-    s = _project(cx + 0.0 * vx, cy + 0.0 * vy, cz + 0.0 * vz, ax, ay, az, ux, uy, uz, uu)
-    best = min(best, _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, s, 0.0))
-    s = _project(cx + 1.0 * vx, cy + 1.0 * vy, cz + 1.0 * vz, ax, ay, az, ux, uy, uz, uu)
-    best = min(best, _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, s, 1.0))
-    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-    mx, my, mz = wy * vz - wz * vy, wz * vx - wx * vz, wx * vy - wy * vx
-    nn = nx * nx + ny * ny + nz * nz
-    mn = mx * nx + my * ny + mz * nz
-    s = mn / nn if nn > 0.0 else 0.0
-    s = min(max(s, 0.0), 1.0)
-    t = _project(ax + s * ux, ay + s * uy, az + s * uz, cx, cy, cz, vx, vy, vz, vv)
-    s = _project(cx + t * vx, cy + t * vy, cz + t * vz, ax, ay, az, ux, uy, uz, uu)
-    return min(best, _squared(ax, ay, az, ux, uy, uz, cx, cy, cz, vx, vy, vz, s, t))
-
-
-@numba.njit(**_JIT)
-def _clearances(caps, pairs, rsum, soa, row):
-    """eps of every pair into row[O_CLEAR:], row[O_MIN_CLEAR] = the smallest."""
-    n = pairs.shape[0]
-    for p in range(n):
-        i = pairs[p, 0]
-        j = pairs[p, 1]
-        for c in range(6):
-            soa[c, p] = caps[i, c]
-            soa[6 + c, p] = caps[j, c]
-    for p in range(n):      # vectorised by LLVM (no branches, no calls)
-        row[O_CLEAR + p] = math.sqrt(_segment_squared_distance(
-            soa[0, p], soa[1, p], soa[2, p], soa[3, p], soa[4, p], soa[5, p],
-            soa[6, p], soa[7, p], soa[8, p], soa[9, p], soa[10, p], soa[11, p])) - rsum[p]
-    lowest = np.inf
-    for p in range(n):
-        lowest = min(lowest, row[O_CLEAR + p])
-    row[O_MIN_CLEAR] = lowest
-
-
-# ---------------------------------------------------------------------------------------------
-# Small dense linear algebra.
-
-@numba.njit(**_JIT)
-def _householder_qr_8x6(M, Q, v):
-    """In place: M (8, 6) becomes [R; 0] (R upper triangular in M[:6]); Q (8, 8) orthogonal
-    with M_in = Q [R; 0]; v (8,) scratch."""
-    for i in range(8):
-        for j in range(8):
-            Q[i, j] = 0.0
-        Q[i, i] = 1.0
-    for k in range(6):
-        below = 0.0
-        for i in range(k + 1, 8):
-            below += M[i, k] * M[i, k]
-        norm2 = M[k, k] * M[k, k] + below
-        if norm2 == 0.0:
-            continue
-        norm = math.sqrt(norm2)
-        alpha = -norm if M[k, k] >= 0.0 else norm
-        v[k] = M[k, k] - alpha
-        for i in range(k + 1, 8):
-            v[i] = M[i, k]
-        vv = v[k] * v[k] + below
-        if vv == 0.0:
-            continue
-        beta = 2.0 / vv
-        M[k, k] = alpha
-        for i in range(k + 1, 8):
-            M[i, k] = 0.0
-        for j in range(k + 1, 6):
-            dot = 0.0
-            for i in range(k, 8):
-                dot += v[i] * M[i, j]
-            dot *= beta
-            for i in range(k, 8):
-                M[i, j] -= dot * v[i]
-        for i in range(8):
-            dot = 0.0
-            for j in range(k, 8):
-                dot += Q[i, j] * v[j]
-            dot *= beta
-            for j in range(k, 8):
-                Q[i, j] -= dot * v[j]
-
-
-@numba.njit(**_INLINE)
-def _rotation(alpha, beta, gamma):
-    """(c, s, t) of the Jacobi rotation that orthogonalises two columns with squared norms
-    alpha, beta and inner product gamma; the identity (1, 0, 0) when they are orthogonal to
-    |cos| <= 1e-15. Branch-free, so that the three rotations of a round overlap."""
-    rotate = gamma * gamma > JACOBI_TOLERANCE2 * (alpha * beta)
-    g = gamma if rotate else 1.0
-    zeta = (beta - alpha) / (2.0 * g)
-    t = 1.0 / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-    t = (-t if zeta < 0.0 else t) if rotate else 0.0
-    c = 1.0 / math.sqrt(1.0 + t * t)
-    return c, c * t, t, rotate
-
-
-@numba.njit(**_INLINE)
-def _rotate(C, p, q, c, s):
-    for i in range(8):
-        xp = C[p, i]
-        xq = C[q, i]
-        C[p, i] = c * xp - s * xq
-        C[q, i] = s * xp + c * xq
-
-
-@numba.njit(**_INLINE)
-def _dot8(C, p, q):
-    acc = 0.0
-    for i in range(8):
-        acc += C[p, i] * C[q, i]
-    return acc
-
-
-@numba.njit(**_JIT)
-def _jacobi(C, ncols, order, d, sv):
-    """One-sided Jacobi on the columns C[0:ncols] (each column stored as a row of 8, zero
-    padded) until every pair has |cos| <= 1e-15; singular values (the final column norms)
-    into sv[:ncols], descending; d (8,) scratch. `order` lists the pairs in rounds of three
-    disjoint pairs (round robin), processed together: their rotations are independent."""
-    for sweep in range(JACOBI_MAX_SWEEPS):
-        for j in range(ncols):
-            d[j] = _dot8(C, j, j)
-        rotated = False
-        for r in range(order.shape[0] // 3):
-            p0, q0 = order[3 * r, 0], order[3 * r, 1]
-            p1, q1 = order[3 * r + 1, 0], order[3 * r + 1, 1]
-            p2, q2 = order[3 * r + 2, 0], order[3 * r + 2, 1]
-            g0 = _dot8(C, p0, q0)
-            g1 = _dot8(C, p1, q1)
-            g2 = _dot8(C, p2, q2)
-            c0, s0, t0, r0 = _rotation(d[p0], d[q0], g0)
-            c1, s1, t1, r1 = _rotation(d[p1], d[q1], g1)
-            c2, s2, t2, r2 = _rotation(d[p2], d[q2], g2)
-            if r0:
-                _rotate(C, p0, q0, c0, s0)
-                d[p0] -= t0 * g0
-                d[q0] += t0 * g0
-            if r1:
-                _rotate(C, p1, q1, c1, s1)
-                d[p1] -= t1 * g1
-                d[q1] += t1 * g1
-            if r2:
-                _rotate(C, p2, q2, c2, s2)
-                d[p2] -= t2 * g2
-                d[q2] += t2 * g2
-            rotated = rotated or r0 or r1 or r2
-        if not rotated:
-            break
-    for j in range(ncols):
-        sv[j] = math.sqrt(_dot8(C, j, j))
-    for j in range(1, ncols):
-        key = sv[j]
-        i = j - 1
-        while i >= 0 and sv[i] < key:
-            sv[i + 1] = sv[i]
-            i -= 1
-        sv[i + 1] = key
-
-
-@numba.njit(**_JIT)
-def _load_columns(X, n, C):
-    """C[j, :n] = column j of X (n x n), zero padded to 8."""
-    for j in range(8):
-        for i in range(8):
-            C[j, i] = X[i, j] if (i < n and j < n) else 0.0
-
-
-@numba.njit(**_JIT)
-def _gram_minus_shift_is_pd(T, shift2, G):
-    """True when T^T T - shift2 I (T 7 x 7 upper triangular) is positive definite, i.e. a
-    Cholesky factorisation succeeds; G (8, 8) scratch."""
-    for i in range(7):
-        for j in range(i + 1):
-            acc = 0.0
-            for k in range(j + 1):
-                acc += T[k, i] * T[k, j]
-            G[i, j] = acc
-        G[i, i] -= shift2
-    for j in range(7):
-        diag = G[j, j]
-        for k in range(j):
-            diag -= G[j, k] * G[j, k]
-        if not diag > 0.0:
-            return False
-        diag = math.sqrt(diag)
-        G[j, j] = diag
-        for i in range(j + 1, 7):
-            acc = G[i, j]
-            for k in range(j):
-                acc -= G[i, k] * G[j, k]
-            G[i, j] = acc / diag
-    return True
-
-
-# ---------------------------------------------------------------------------------------------
-# Scratch arrays of one thread.
-
-W_CAPS, W_OFFSETS, W_UNITS, W_M, W_Q, W_T, W_C, W_SVT, W_SVR, W_D, W_SOA = range(11)
-W_VX, W_VY, W_OK, W_IDX, W_ANGLE, W_LO, W_HI, W_TAU, W_COL6, W_W, W_Y, W_R, W_THETA = \
-    range(11, 24)
-
-
-@numba.njit(**_JIT)
-def _make_work(n_caps, n_pairs):
-    return (np.empty((n_caps, 6)),          # capsule core segments [start, end]
-            np.empty((8, 3)),               # b_i = B_i - O2
-            np.empty((8, 3)),               # u_i
-            np.empty((8, 6)),               # A^T, then [R; 0]
-            np.empty((8, 8)),               # Q
-            np.empty((7, 7)),               # T
-            np.empty((8, 8)),               # Jacobi columns / Cholesky scratch
-            np.empty(8),                    # sigma(T)
-            np.empty(8),                    # sigma(R)
-            np.empty(8),                    # Jacobi norms / QR vector
-            np.empty((12, n_pairs)),        # pair end points, structure of arrays
-            np.empty(N_VERTICES),           # candidate vertices x
-            np.empty(N_VERTICES),           # candidate vertices y
-            np.empty(N_VERTICES),           # 1.0 where a candidate is a polygon vertex
-            np.empty(N_VERTICES, dtype=np.int64),   # polygon vertex indices
-            np.empty(N_VERTICES),           # their angles
-            np.empty(8),                    # lo
-            np.empty(8),                    # hi
-            np.empty(8),                    # tau
-            np.empty(8),                    # column 6 of J
-            np.empty(6),                    # wrench
-            np.empty(6),                    # triangular-solve vector
-            np.empty(6),                    # residual
-            np.empty(8))                    # row angles / norms
-
-
-# ---------------------------------------------------------------------------------------------
 # The stages of one pose.
-
-@numba.njit(**_INLINE)
-def _body_rotation(pose, geo):
-    """R = Rx Ry Rz of the pose's angles (row-major, 9 values) and R u23 (3): a 12-tuple."""
-    cx, cy, cz = math.cos(pose[3]), math.cos(pose[4]), math.cos(pose[5])
-    sx, sy, sz = math.sin(pose[3]), math.sin(pose[4]), math.sin(pose[5])
-    r00 = cy * cz
-    r01 = -cy * sz
-    r02 = sy
-    r10 = cx * sz + sx * sy * cz
-    r11 = cx * cz - sx * sy * sz
-    r12 = -sx * cy
-    r20 = sx * sz - cx * sy * cz
-    r21 = sx * cz + cx * sy * sz
-    r22 = cx * cy
-    ax23, ay23, az23 = geo[G_AXIS], geo[G_AXIS + 1], geo[G_AXIS + 2]
-    awx = r00 * ax23 + r01 * ay23 + r02 * az23
-    awy = r10 * ax23 + r11 * ay23 + r12 * az23
-    awz = r20 * ax23 + r21 * ay23 + r22 * az23
-    return (r00, r01, r02, r10, r11, r12, r20, r21, r22, awx, awy, awz)
-
-
-@numba.njit(**_INLINE)
-def _anchor_offset(geo, k, s23, rot):
-    """b_k = B_k - O2 in CS1 (m): R (r_k + s23 u23 [k on body 3])."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot[:9]
-    up = geo[G_UPPER + k]
-    lx = geo[G_LOCAL + 3 * k] + s23 * geo[G_AXIS] * up
-    ly = geo[G_LOCAL + 3 * k + 1] + s23 * geo[G_AXIS + 1] * up
-    lz = geo[G_LOCAL + 3 * k + 2] + s23 * geo[G_AXIS + 2] * up
-    return (r00 * lx + r01 * ly + r02 * lz, r10 * lx + r11 * ly + r12 * lz,
-            r20 * lx + r21 * ly + r22 * lz)
-
 
 @numba.njit(**_JIT)
 def _kinematics(pose, geo, segs, work, row):
@@ -346,12 +61,14 @@ def _kinematics(pose, geo, segs, work, row):
         work[W_M], work[W_COL6]
     x, y, z = pose[0], pose[1], pose[2]
     s23 = pose[6]
-    rot = _body_rotation(pose, geo)
+    rot = body_rotation(pose, geo[G_AXIS], geo[G_AXIS + 1], geo[G_AXIS + 2])
     r00, r01, r02, r10, r11, r12, r20, r21, r22, awx, awy, awz = rot
     lmin, lmax = geo[G_LMIN], geo[G_LMAX]
     for k in range(8):
         up = geo[G_UPPER + k]
-        bx, by, bz = _anchor_offset(geo, k, s23, rot)
+        bx, by, bz = anchor_offset(geo[G_LOCAL + 3 * k], geo[G_LOCAL + 3 * k + 1],
+                                   geo[G_LOCAL + 3 * k + 2], up, s23, geo[G_AXIS],
+                                   geo[G_AXIS + 1], geo[G_AXIS + 2], rot)
         offsets[k, 0] = bx
         offsets[k, 1] = by
         offsets[k, 2] = bz
@@ -403,7 +120,7 @@ def _kinematics(pose, geo, segs, work, row):
 def _factorise(work):
     """QR of A^T and the triangle T with sigma(T) = sigma(J)."""
     M, Q, T, col6 = work[W_M], work[W_Q], work[W_T], work[W_COL6]
-    _householder_qr_8x6(M, Q, work[W_D])
+    householder_qr_8x6(M, Q, work[W_D])
     for i in range(7):
         for j in range(7):
             T[i, j] = M[i, j] if (i < 6 and j < 6 and j >= i) else 0.0
@@ -423,8 +140,8 @@ def _factorise(work):
 def _sigma_r(work):
     """sigma(R) = sigma(A) into work[W_SVR] (exact path)."""
     C = work[W_C]
-    _load_columns(work[W_M], 6, C)
-    _jacobi(C, 6, ORDER_6, work[W_D], work[W_SVR])
+    load_columns(work[W_M], 6, C)
+    jacobi_singular_values(C, 6, ORDER_6, work[W_D], work[W_SVR])
 
 
 @numba.njit(**_JIT)
@@ -447,7 +164,7 @@ def _rank_and_margin(work, lower7, upper1):
                     rank += 1
     if rank != 6:
         return rank, -1.0
-    margin = _sector_margin(work[W_Q], work[W_THETA])
+    margin = sector_margin(work[W_Q], work[W_THETA])
     if not exact and abs(margin) <= MARGIN_NOISE * (upper1 / lower7) * (1.0 + BOUND_SLACK):
         _sigma_r(work)
         exact = True
@@ -457,220 +174,30 @@ def _rank_and_margin(work, lower7, upper1):
 
 
 @numba.njit(**_JIT)
-def _sector_margin(Q, theta):
-    """statics.sector_margin of the null-space rows n_k = Q[k, 6:8]; theta (8,) scratch.
-    (Row norms compared squared: only the 1e-10 zero-row test uses them.)"""
-    norm2_max = 0.0
-    k_max = 0
-    for k in range(8):
-        nrm2 = Q[k, 6] * Q[k, 6] + Q[k, 7] * Q[k, 7]
-        if nrm2 > norm2_max:
-            norm2_max = nrm2
-            k_max = k
-    reference = math.atan2(Q[k_max, 7], Q[k_max, 6])
-    any_zero = False
-    for k in range(8):
-        if Q[k, 6] * Q[k, 6] + Q[k, 7] * Q[k, 7] <= ZERO_ROW_TOLERANCE ** 2 * norm2_max:
-            any_zero = True
-            theta[k] = reference
-        else:
-            theta[k] = math.atan2(Q[k, 7], Q[k, 6])
-    for j in range(1, 8):
-        key = theta[j]
-        i = j - 1
-        while i >= 0 and theta[i] > key:
-            theta[i + 1] = theta[i]
-            i -= 1
-        theta[i + 1] = key
-    gap = theta[0] + 2.0 * math.pi - theta[7]
-    for k in range(7):
-        gap = max(gap, theta[k + 1] - theta[k])
-    margin = -math.cos(0.5 * gap)
-    if any_zero:
-        margin = min(margin, 0.0)
-    return margin
-
-
-@numba.njit(**_JIT)
-def _load(pose, geo, rot, w):
-    """Gravity wrench of both bodies about O2 plus the external one into w (6); returns the
-    weight of body 3 (3-tuple, N), as loads.gravity_wrenches."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22, awx, awy, awz = rot
-    gx, gy, gz = geo[G_GRAV], geo[G_GRAV + 1], geo[G_GRAV + 2]
-    m2, m3 = geo[G_MASS2], geo[G_MASS3]
-    c2x, c2y, c2z = geo[G_COM2], geo[G_COM2 + 1], geo[G_COM2 + 2]
-    c3x, c3y, c3z = geo[G_COM3], geo[G_COM3 + 1], geo[G_COM3 + 2]
-    a2x = r00 * c2x + r01 * c2y + r02 * c2z
-    a2y = r10 * c2x + r11 * c2y + r12 * c2z
-    a2z = r20 * c2x + r21 * c2y + r22 * c2z
-    x, y, z, s23 = pose[0], pose[1], pose[2], pose[6]
-    a3x = ((x + s23 * awx) - x) + (r00 * c3x + r01 * c3y + r02 * c3z)
-    a3y = ((y + s23 * awy) - y) + (r10 * c3x + r11 * c3y + r12 * c3z)
-    a3z = ((z + s23 * awz) - z) + (r20 * c3x + r21 * c3y + r22 * c3z)
-    f2x, f2y, f2z = m2 * gx, m2 * gy, m2 * gz
-    f3x, f3y, f3z = m3 * gx, m3 * gy, m3 * gz
-    w[0] = f2x + f3x
-    w[1] = f2y + f3y
-    w[2] = f2z + f3z
-    w[3] = (a2y * f2z - a2z * f2y) + (a3y * f3z - a3z * f3y)
-    w[4] = (a2z * f2x - a2x * f2z) + (a3z * f3x - a3x * f3z)
-    w[5] = (a2x * f2y - a2y * f2x) + (a3x * f3y - a3y * f3x)
-    for i in range(6):
-        w[i] += geo[G_EXT + i]
-    return f3x, f3y, f3z
-
-
-@numba.njit(**_JIT)
-def _apply_pinv(M, Q, rhs, y, out, accumulate):
-    """out (+)= A^+ rhs = Q1 R^-T rhs (R in M[:6]); y (6,) scratch."""
-    for i in range(6):
-        acc = rhs[i]
-        for j in range(i):
-            acc -= M[j, i] * y[j]
-        y[i] = acc / M[i, i]
-    for k in range(8):
-        acc = 0.0
-        for j in range(6):
-            acc += Q[k, j] * y[j]
-        out[k] = out[k] + acc if accumulate else acc
-
-
-@numba.njit(**_JIT)
-def _polygon(work, geo, centroid):
-    """The feasible tension polygon {lambda : lo <= N lambda <= hi} (statics._pair_vertices,
-    _inside_slabs): marks the valid candidate vertices; returns their number. tau_p must be
-    in work[W_TAU]. With centroid True, also moves tau to the barycentric tensions."""
-    Q, vx_, vy_, ok = work[W_Q], work[W_VX], work[W_VY], work[W_OK]
-    lo, hi, tau = work[W_LO], work[W_HI], work[W_TAU]
-    tmin, tmax = geo[G_TMIN], geo[G_TMAX]
-    big = 1.0
-    for k in range(8):
-        lo[k] = tmin - tau[k]
-        hi[k] = tmax - tau[k]
-        big = max(big, max(abs(lo[k]), abs(hi[k])))
-    tol = CONSTRAINT_TOLERANCE * big
-    norms = work[W_THETA]
-    for k in range(8):
-        norms[k] = math.sqrt(Q[k, 6] * Q[k, 6] + Q[k, 7] * Q[k, 7])
-    for q in range(PAIR_A.shape[0]):
-        a = PAIR_A[q]
-        b = PAIR_B[q]
-        na0, na1, nb0, nb1 = Q[a, 6], Q[a, 7], Q[b, 6], Q[b, 7]
-        det = na0 * nb1 - na1 * nb0
-        parallel = not abs(det) > PARALLEL_TOLERANCE * (norms[a] * norms[b])
-        # one division per pair (numpy divides each vertex: results differ in the last bit)
-        inv = 0.0 if parallel else 1.0 / det
-        okv = 0.0 if parallel else 1.0
-        for choice in range(4):
-            ca = hi[a] if choice >= 2 else lo[a]
-            cb = hi[b] if (choice & 1) else lo[b]
-            v = 4 * q + choice
-            vx_[v] = (ca * nb1 - cb * na1) * inv
-            vy_[v] = (na0 * cb - nb0 * ca) * inv
-            ok[v] = okv
-    for k in range(8):            # inner loop over candidates: vectorised
-        n0, n1 = Q[k, 6], Q[k, 7]
-        low, high = lo[k] - tol, hi[k] + tol
-        for v in range(N_VERTICES):
-            value = n0 * vx_[v] + n1 * vy_[v]
-            inside = value >= low and value <= high
-            ok[v] = ok[v] if inside else 0.0
-    count = 0
-    idx = work[W_IDX]
-    for v in range(N_VERTICES):
-        if ok[v] != 0.0:
-            idx[count] = v
-            count += 1
-    if count == 0 or not centroid:
-        return count
-    # area centroid (statics._polygon_centroid): mean, angle sort, shoelace
-    angle = work[W_ANGLE]
-    mx = 0.0
-    my = 0.0
-    for i in range(count):
-        mx += vx_[idx[i]]
-        my += vy_[idx[i]]
-    mx /= count
-    my /= count
-    for i in range(count):
-        v = idx[i]
-        vx_[v] -= mx
-        vy_[v] -= my
-        angle[v] = math.atan2(vy_[v], vx_[v])
-    for j in range(1, count):
-        key = idx[j]
-        key_angle = angle[key]
-        i = j - 1
-        while i >= 0 and angle[idx[i]] > key_angle:
-            idx[i + 1] = idx[i]
-            i -= 1
-        idx[i + 1] = key
-    area2 = 0.0
-    sx = 0.0
-    sy = 0.0
-    extent2 = 0.0
-    for i in range(count):
-        p = idx[i]
-        q = idx[(i + 1) % count]
-        cross = vx_[p] * vy_[q] - vx_[q] * vy_[p]
-        area2 += cross
-        sx += (vx_[p] + vx_[q]) * cross
-        sy += (vy_[p] + vy_[q]) * cross
-        extent2 = max(extent2, vx_[p] * vx_[p] + vy_[p] * vy_[p])
-    lx, ly = mx, my
-    if not abs(area2) <= DEGENERATE_AREA_TOLERANCE * extent2:
-        lx = mx + sx / (3.0 * area2)
-        ly = my + sy / (3.0 * area2)
-    for k in range(8):
-        tau[k] += Q[k, 6] * lx + Q[k, 7] * ly
-    return count
-
-
-@numba.njit(**_JIT)
-def _refine(work):
-    """One step of iterative refinement: tau += A^+ (w - A tau)."""
-    units, offsets, tau, w, r = work[W_UNITS], work[W_OFFSETS], work[W_TAU], work[W_W], \
-        work[W_R]
-    for i in range(6):
-        r[i] = w[i]
-    for k in range(8):
-        ux, uy, uz = units[k, 0], units[k, 1], units[k, 2]
-        bx, by, bz = offsets[k, 0], offsets[k, 1], offsets[k, 2]
-        t = tau[k]
-        r[0] += ux * t
-        r[1] += uy * t
-        r[2] += uz * t
-        r[3] += (by * uz - bz * uy) * t
-        r[4] += (bz * ux - bx * uz) * t
-        r[5] += (bx * uy - by * ux) * t
-    _apply_pinv(work[W_M], work[W_Q], r, work[W_Y], tau, True)
-
-
-@numba.njit(**_JIT)
 def _check_into(pose, geo, segs, pairs, rsum, row, work):
     """Every figure of one pose into `row` (layout O_*): 0, or -1 for a non-finite pose."""
     for i in range(7):
         if not math.isfinite(pose[i]):
             return -1
     rot = _kinematics(pose, geo, segs, work, row)
-    _clearances(work[W_CAPS], pairs, rsum, work[W_SOA], row)
+    pair_clearances(work[W_CAPS], pairs, rsum, work[W_SOA], row)
     _factorise(work)
     svt = work[W_SVT]
-    _load_columns(work[W_T], 7, work[W_C])
-    _jacobi(work[W_C], 7, ORDER_7, work[W_D], svt)
+    load_columns(work[W_T], 7, work[W_C])
+    jacobi_singular_values(work[W_C], 7, ORDER_7, work[W_D], svt)
     row[O_SIGMA] = svt[6]
     row[O_COND] = svt[0] / svt[6] if svt[6] > 0.0 else np.inf
     rank, margin = _rank_and_margin(work, svt[6], svt[0])
     row[O_RANK] = rank
     row[O_MARGIN] = margin
-    f3x, f3y, f3z = _load(pose, geo, rot, work[W_W])
+    f3x, f3y, f3z = gravity_wrench(pose, geo, rot, work[W_W])
     feasible = False
     if rank == 6:
         tau = work[W_TAU]
-        _apply_pinv(work[W_M], work[W_Q], work[W_W], work[W_Y], tau, False)
-        if _polygon(work, geo, True) > 0:
+        apply_pinv(work[W_M], work[W_Q], work[W_W], work[W_Y], tau, False)
+        if tension_polygon(work, geo, True) > 0:
             feasible = True
-            _refine(work)
+            refine_tensions(work)
     units = work[W_UNITS]
     if feasible:
         tau = work[W_TAU]
@@ -732,12 +259,12 @@ def _safe_into(pose, geo, segs, pairs, rsum, row, work):
             frob2 += T[i, j] * T[i, j]
     upper1 = math.sqrt(frob2) * (1.0 + BOUND_SLACK)      # >= sigma_1(T)
     shift2 = (thr * (1.0 + BOUND_SLACK)) ** 2 + GRAM_SHIFT_SLACK * frob2
-    if thr > 0.0 and _gram_minus_shift_is_pd(T, shift2, work[W_C]):
+    if thr > 0.0 and gram_minus_shift_is_pd(T, shift2, work[W_C]):
         lower7 = thr
     else:
         svt = work[W_SVT]
-        _load_columns(T, 7, work[W_C])
-        _jacobi(work[W_C], 7, ORDER_7, work[W_D], svt)
+        load_columns(T, 7, work[W_C])
+        jacobi_singular_values(work[W_C], 7, ORDER_7, work[W_D], svt)
         if not svt[6] > thr:
             return 0
         lower7 = svt[6]
@@ -747,11 +274,11 @@ def _safe_into(pose, geo, segs, pairs, rsum, row, work):
         return 0
     if rank != 6:
         return 2
-    _load(pose, geo, rot, work[W_W])
-    _apply_pinv(work[W_M], work[W_Q], work[W_W], work[W_Y], work[W_TAU], False)
-    if _polygon(work, geo, False) == 0:
+    gravity_wrench(pose, geo, rot, work[W_W])
+    apply_pinv(work[W_M], work[W_Q], work[W_W], work[W_Y], work[W_TAU], False)
+    if tension_polygon(work, geo, False) == 0:
         return 0
-    _clearances(work[W_CAPS], pairs, rsum, work[W_SOA], row)
+    pair_clearances(work[W_CAPS], pairs, rsum, work[W_SOA], row)
     if row[O_MIN_CLEAR] <= geo[G_THR_CLEAR]:
         return 0
     return 1
@@ -760,7 +287,7 @@ def _safe_into(pose, geo, segs, pairs, rsum, row, work):
 @numba.njit(**_JIT)
 def check_one(pose, geo, segs, pairs, rsum, row):
     """One pose (7,) into row (O_CLEAR + n_pairs,); see `_check_into`."""
-    work = _make_work(9 + segs.shape[0], pairs.shape[0])
+    work = make_work(9 + segs.shape[0], pairs.shape[0])
     return _check_into(pose, geo, segs, pairs, rsum, row, work)
 
 
@@ -770,7 +297,7 @@ _CHUNK = 256
 @numba.njit(**_JIT)
 def _check_range(poses, geo, segs, pairs, rsum, rows, start, stop):
     """Poses start..stop-1 into rows; the index of the first non-finite pose, or -1."""
-    work = _make_work(9 + segs.shape[0], pairs.shape[0])
+    work = make_work(9 + segs.shape[0], pairs.shape[0])
     bad = -1
     for p in range(start, stop):
         if _check_into(poses[p], geo, segs, pairs, rsum, rows[p], work) != 0 and bad < 0:
@@ -780,7 +307,7 @@ def _check_range(poses, geo, segs, pairs, rsum, rows, start, stop):
 
 @numba.njit(**_JIT)
 def _safe_range(poses, geo, segs, pairs, rsum, out, start, stop):
-    work = _make_work(9 + segs.shape[0], pairs.shape[0])
+    work = make_work(9 + segs.shape[0], pairs.shape[0])
     row = np.empty(O_CLEAR + pairs.shape[0])
     for p in range(start, stop):
         out[p] = _safe_into(poses[p], geo, segs, pairs, rsum, row, work)
@@ -826,7 +353,7 @@ def safe_many_parallel(poses, geo, segs, pairs, rsum, out):
 @numba.njit(**_JIT)
 def safe_one(pose, geo, segs, pairs, rsum):
     """The verdict of one pose (see `_safe_into`)."""
-    work = _make_work(9 + segs.shape[0], pairs.shape[0])
+    work = make_work(9 + segs.shape[0], pairs.shape[0])
     row = np.empty(O_CLEAR + pairs.shape[0])
     return _safe_into(pose, geo, segs, pairs, rsum, row, work)
 
@@ -838,7 +365,7 @@ def rates_one(pose, pose_rate, geo, out):
     qdot_k = -(v + omega x b_k + s23' R u23 [k on body 3]) . u_k with omega = E(phi) phi',
     qdot_9 = s23'. A zero-length cable has u_k = 0, hence qdot_k = 0, as in numpy."""
     x, y, z, s23 = pose[0], pose[1], pose[2], pose[6]
-    rot = _body_rotation(pose, geo)
+    rot = body_rotation(pose, geo[G_AXIS], geo[G_AXIS + 1], geo[G_AXIS + 2])
     awx, awy, awz = rot[9], rot[10], rot[11]
     cx, sx = math.cos(pose[3]), math.sin(pose[3])
     vx, vy, vz = pose_rate[0], pose_rate[1], pose_rate[2]
@@ -850,7 +377,9 @@ def rates_one(pose, pose_rate, geo, out):
     wz = sx * dpy + rot[8] * dpz
     for k in range(8):
         up = geo[G_UPPER + k]
-        bx, by, bz = _anchor_offset(geo, k, s23, rot)
+        bx, by, bz = anchor_offset(geo[G_LOCAL + 3 * k], geo[G_LOCAL + 3 * k + 1],
+                                   geo[G_LOCAL + 3 * k + 2], up, s23, geo[G_AXIS],
+                                   geo[G_AXIS + 1], geo[G_AXIS + 2], rot)
         ex = geo[G_FRAME + 3 * k] - (x + bx)
         ey = geo[G_FRAME + 3 * k + 1] - (y + by)
         ez = geo[G_FRAME + 3 * k + 2] - (z + bz)
@@ -869,107 +398,6 @@ def rates_one(pose, pose_rate, geo, out):
 
 # ---------------------------------------------------------------------------------------------
 # Python API
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class FastResult:
-    """Every figure of the safety check of one pose (names and units as in `SafetyReport`).
-
-    row: the packed float64 result (layout `ROW_FIELDS`, clearances from index O_CLEAR on).
-    """
-
-    row: np.ndarray
-    thresholds: SafetyThresholds
-
-    @property
-    def actuator_positions(self) -> np.ndarray:
-        """q (9,): cable lengths then the stroke s23, m."""
-        return self.row[O_Q:O_Q + 9]
-
-    @property
-    def clearance_m(self) -> np.ndarray:
-        """(n_pairs,) eps of every pair (collision_model order), m."""
-        return self.row[O_CLEAR:]
-
-    @property
-    def min_clearance_m(self) -> float:
-        return float(self.row[O_MIN_CLEAR])
-
-    @property
-    def sigma_min(self) -> float:
-        return float(self.row[O_SIGMA])
-
-    @property
-    def condition_number(self) -> float:
-        return float(self.row[O_COND])
-
-    @property
-    def force_closure_margin(self) -> float:
-        return float(self.row[O_MARGIN])
-
-    @property
-    def force_closure_rank(self) -> int:
-        return int(self.row[O_RANK])
-
-    @property
-    def tensions_n(self) -> np.ndarray:
-        """(8,) N, NaN where infeasible."""
-        return self.row[O_TAU:O_TAU + 8]
-
-    @property
-    def prismatic_force_n(self) -> float:
-        return float(self.row[O_ZETA])
-
-    @property
-    def wrench_feasible(self) -> bool:
-        return bool(self.row[O_FEASIBLE])
-
-    @property
-    def stroke_within(self) -> bool:
-        return bool(self.row[O_STROKE_OK])
-
-    @property
-    def cable_length_within(self) -> np.ndarray:
-        return self.row[O_LENGTH_OK:O_LENGTH_OK + 8] != 0.0
-
-    @property
-    def reference_fallback(self) -> bool:
-        """True when rank(A) < 6 and tensions/zeta_9/feasibility came from check_poses."""
-        return bool(self.row[O_FALLBACK])
-
-    @property
-    def verdict_bits(self) -> int:
-        """Bit k set = criterion safety.CRITERIA[k] failed."""
-        return int(self.row[O_BITS])
-
-    @property
-    def failed(self) -> tuple[str, ...]:
-        bits = self.verdict_bits
-        return tuple(c for k, c in enumerate(CRITERIA) if bits >> k & 1)
-
-    @property
-    def limit_violation(self) -> bool:
-        return bool(self.verdict_bits & BIT_LIMIT)
-
-    @property
-    def collision(self) -> bool:
-        return bool(self.verdict_bits & BIT_COLLISION)
-
-    @property
-    def jacobian_singular(self) -> bool:
-        return bool(self.verdict_bits & BIT_JACOBIAN)
-
-    @property
-    def force_closure_singular(self) -> bool:
-        return bool(self.verdict_bits & BIT_FORCE_CLOSURE)
-
-    @property
-    def wrench_infeasible(self) -> bool:
-        return bool(self.verdict_bits & BIT_WRENCH)
-
-    @property
-    def safe(self) -> bool:
-        return self.verdict_bits == 0
-
 
 def _serial(count: int) -> bool:
     """One thread for small batches or when numba is set to one thread (the parallel

@@ -13,30 +13,17 @@ import math
 import numba
 import numpy as np
 
-from ..model.segments import segment_distance_kernel
-from ..model.tolerances import MARGIN_NOISE, RANK_TOLERANCE, ZERO_ROW_TOLERANCE
+from ..model.tolerances import MARGIN_NOISE, RANK_TOLERANCE
+from .body_pose import anchor_offset, body_rotation
+from .force_closure_margin import sector_margin
 from .motion_layout import (LENGTH_FRACTION, SB_ACCEL, SB_OFFSET, SB_RATE, SB_SCALARS,
                             SB_SPEED)
+from .segment_distance import segment_squared_distance
 
 # cached on disk (a cold compile takes 10-15 s, which every node start would otherwise pay)
 _NB = dict(cache=True, fastmath=False, error_model='numpy')
 # helpers are only called from numba code: no Python wrapper to compile
 _NBI = dict(_NB, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-
-
-@numba.njit(**_NBI)
-def _nb_rotation(x, rot):
-    cx, cy, cz = math.cos(x[3]), math.cos(x[4]), math.cos(x[5])
-    sx, sy, sz = math.sin(x[3]), math.sin(x[4]), math.sin(x[5])
-    rot[0, 0] = cy * cz
-    rot[0, 1] = -cy * sz
-    rot[0, 2] = sy
-    rot[1, 0] = cx * sz + sx * sy * cz
-    rot[1, 1] = cx * cz - sx * sy * sz
-    rot[1, 2] = -sx * cy
-    rot[2, 0] = sx * sz - cx * sy * cz
-    rot[2, 1] = sx * cz + cx * sy * sz
-    rot[2, 2] = cx * cy
 
 
 @numba.njit(**_NBI)
@@ -47,30 +34,31 @@ def _nb_pose(t, x0, x1, x):
 
 @numba.njit(**_NBI)
 def _nb_points(x, frame, local, upper, axis, column_length, rot, offsets, pts):
-    """Rotation, anchor offsets b_i (m, 3) and all 2m + 2 points (see `capsule_points`)."""
+    """Rotation (3, 3), anchor offsets b_i (m, 3) and all 2m + 2 points (see
+    `capsule_points`), from `body_pose` as in the per-pose check."""
     m = frame.shape[0]
-    _nb_rotation(x, rot)
+    r = body_rotation(x, axis[0], axis[1], axis[2])
+    for i in range(3):
+        for j in range(3):
+            rot[i, j] = r[3 * i + j]
     for k in range(m):
-        lx = local[k, 0] + x[6] * axis[0] * upper[k]
-        ly = local[k, 1] + x[6] * axis[1] * upper[k]
-        lz = local[k, 2] + x[6] * axis[2] * upper[k]
+        b = anchor_offset(local[k, 0], local[k, 1], local[k, 2], upper[k], x[6], axis[0],
+                          axis[1], axis[2], r)
         for i in range(3):
-            offsets[k, i] = rot[i, 0] * lx + rot[i, 1] * ly + rot[i, 2] * lz
+            offsets[k, i] = b[i]
             pts[k, i] = frame[k, i]
-            pts[m + k, i] = x[i] + offsets[k, i]
+            pts[m + k, i] = x[i] + b[i]
     for i in range(3):
         pts[2 * m, i] = x[i]
-        pts[2 * m + 1, i] = x[i] + column_length * (
-            rot[i, 0] * axis[0] + rot[i, 1] * axis[1] + rot[i, 2] * axis[2])
+        pts[2 * m + 1, i] = x[i] + column_length * r[9 + i]
 
 
 @numba.njit(**_NBI)
 def _nb_pair_distance(pts, ids):
-    d, _s, _t = segment_distance_kernel(
+    return math.sqrt(segment_squared_distance(
         pts[ids[0], 0], pts[ids[0], 1], pts[ids[0], 2], pts[ids[1], 0], pts[ids[1], 1],
         pts[ids[1], 2], pts[ids[2], 0], pts[ids[2], 1], pts[ids[2], 2], pts[ids[3], 0],
-        pts[ids[3], 1], pts[ids[3], 2])
-    return d
+        pts[ids[3], 1], pts[ids[3], 2]))
 
 
 @numba.njit(**_NBI)
@@ -125,32 +113,10 @@ def _nb_force_closure(amat):
     s6 = sv[5]
     if rank < 6:
         return -1.0, s6, s1, 0.0, u_mat, sv, vh
-    norms = np.empty(m)
-    theta = np.empty(m)
-    largest = 0.0
-    arg = 0
-    for k in range(m):
-        nx, ny = vh[6, k], vh[7, k]
-        norms[k] = math.hypot(nx, ny)
-        theta[k] = math.atan2(ny, nx)
-        if norms[k] > largest:
-            largest = norms[k]
-            arg = k
     nu = np.inf
     for k in range(m):
-        nu = min(nu, norms[k])
-    any_zero = False
-    for k in range(m):
-        if norms[k] <= ZERO_ROW_TOLERANCE * largest:
-            theta[k] = theta[arg]
-            any_zero = True
-    _nb_sort(theta)
-    gap = theta[0] + 2.0 * math.pi - theta[m - 1]
-    for k in range(m - 1):
-        gap = max(gap, theta[k + 1] - theta[k])
-    margin = -math.cos(0.5 * gap)
-    if any_zero:
-        margin = min(margin, 0.0)
+        nu = min(nu, math.hypot(vh[6, k], vh[7, k]))
+    margin = sector_margin(vh.T, np.empty(m))       # rows n_k = (vh[6, k], vh[7, k])
     if abs(margin) <= MARGIN_NOISE * (s1 / s6):
         margin = 0.0
     return margin, s6, s1, nu, u_mat, sv, vh
