@@ -19,12 +19,13 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from cdpm_twin.analyses import motion_bounds, motion_reference
+from cdpm_twin.analyses import motion, motion_bounds, motion_reference
 from cdpm_twin.analyses.motion import (MOTION_CRITERIA, MotionChecker, check_motion,
                                        first_contact_along_path, first_contact_summary,
                                        step_rate_bounds)
 from cdpm_twin.analyses.trajectory import thesis_trajectory
 from cdpm_twin.kernels import motion_layout
+from cdpm_twin.kernels.fast_check import FastChecker
 from cdpm_twin.model.collision import capsule_segments, clearances, collision_model
 from cdpm_twin.model.kinematics import (inverse_kinematics, jacobian_conditioning,
                                         jacobian_twist, structure_matrix)
@@ -518,3 +519,76 @@ def test_first_contact_none_on_a_and_b_and_at_the_first_pose(manip, thr):
     poses = np.stack([d_pose(0.2), d_pose(0.25)])          # starts in contact
     contact = first_contact_along_path(manip, poses, thr)
     assert contact.segment == 0 and contact.t == 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# One evaluation of the end pose per command (doc/design.md §8.4)
+
+def test_end_figures_of_the_fast_check_equal_the_motion_kernels_own(manip, thr):
+    """The raw figures FastChecker.check_with_motion_figures hands to the motion check (QR +
+    Jacobi) against the motion kernel's own evaluation of the pose (LAPACK SVD): clearances
+    and cable lengths bit for bit (the same functions), the singular values, the margin and
+    nu to 1e-12; the check's result is check()'s."""
+    fast = FastChecker(manip, thr)
+    kern = motion._kernel(manip)
+    n_pairs, m = kern.geo.pair_count, manip.cable_count
+    rng = np.random.default_rng(16)
+    poses = np.column_stack([rng.uniform(2.0, 8.0, (300, 3)), rng.uniform(-0.5, 0.5, (300, 3)),
+                             rng.uniform(manip.stroke_min_m, manip.stroke_max_m, 300)])
+    poses = np.concatenate([poses, thesis_trajectory('c').poses(),
+                            thesis_trajectory('b').poses()])
+    ranks = set()
+    for pose in poses:
+        result, figures = fast.check_with_motion_figures(pose)
+        assert np.array_equal(result.row, fast.check(pose).row, equal_nan=True)
+        own = kern.raw(pose)
+        assert figures.shape == own.shape
+        assert np.array_equal(figures[:n_pairs + m], own[:n_pairs + m])
+        ranks.add(result.force_closure_rank)
+        scalars, expected = figures[n_pairs + m:], own[n_pairs + m:]
+        assert np.allclose(scalars, expected, rtol=1e-12, atol=1e-12), (pose, scalars, expected)
+    assert 6 in ranks
+
+
+def test_a_command_stream_is_judged_alike_with_the_fast_checks_end_figures(manip, thr):
+    """MotionChecker with the end figures of the per-pose check against MotionChecker
+    evaluating the end pose itself, on random steps (a third of them vetoed between two safe
+    ends) and on a 1 kHz stream up to d's contact: the same verdicts, criteria, pairs and
+    first failures; the approved end pose's figures become the next start."""
+    fast = FastChecker(manip, thr)
+    rng = np.random.default_rng(61)
+    vetoed = 0
+    for x0, x1 in random_steps(manip, thr, 60, rng):
+        own = MotionChecker(manip, thr, TOL, start_pose=x0).check(x1)
+        _result, figures = fast.check_with_motion_figures(x1)
+        shared = MotionChecker(manip, thr, TOL, start_pose=x0).check(x1, end_figures=figures)
+        assert (own.safe, own.criterion, own.pairs, own.limits, own.located) == (
+            shared.safe, shared.criterion, shared.pairs, shared.limits, shared.located)
+        if not own.safe:
+            vetoed += 1
+            assert abs(own.first_failure_t - shared.first_failure_t) <= 1e-9
+    assert vetoed >= 5
+    checker = MotionChecker(manip, thr, TOL, start_pose=d_pose(0.09))
+    alone = MotionChecker(manip, thr, TOL, start_pose=d_pose(0.09))
+    phi_d = d_contact_angle(manip)
+    for phi in np.arange(0.091, phi_d - 1e-4, 1e-3):
+        _result, figures = fast.check_with_motion_figures(d_pose(phi))
+        result = checker.check(d_pose(phi), end_figures=figures)
+        own = alone.check(d_pose(phi))
+        assert result.safe and own.safe and result.evaluations == own.evaluations
+        assert np.array_equal(checker._raw, figures)          # kept as the next start
+    start = checker.pose
+    _result, figures = fast.check_with_motion_figures(d_pose(phi_d + 5e-4))
+    result = checker.check(d_pose(phi_d + 5e-4), end_figures=figures)
+    assert not result.safe and set(result.pairs) == D_PAIRS
+    assert abs(result.first_failure_pose[3] - phi_d) <= 1e-6
+    assert np.array_equal(checker.pose, start)
+    with pytest.raises(ValueError, match='end_figures'):
+        checker.check(d_pose(0.1), end_figures=figures[:-1])
+    # control: the figures given are the ones the certificates use (which is why they must
+    # be the end pose's own): clearances inflated to 10 m certify a step through d's contact
+    x0, x1 = d_pose(phi_d - 2e-3), d_pose(phi_d + 2e-3)
+    _result, figures = fast.check_with_motion_figures(x1)
+    assert not MotionChecker(manip, thr, TOL, start_pose=x0).check(x1, end_figures=figures).safe
+    figures[:len(collision_model(manip).pair_names)] = 10.0
+    assert MotionChecker(manip, thr, TOL, start_pose=x0).check(x1, end_figures=figures).safe

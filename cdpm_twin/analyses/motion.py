@@ -108,8 +108,9 @@ def _compiled_setup(kern: _Kernel, thr: SafetyThresholds, tol: float, budget: in
 
 
 def _check_motion_compiled(kern: _Kernel, x0, x1, thr, tol, flags, criteria, fvec,
-                           raw0=None):
-    """One compiled motion check; returns (MotionCheck, raw figures of the end pose)."""
+                           raw0=None, raw1=None):
+    """One compiled motion check; returns (MotionCheck, raw figures of the end pose). raw0,
+    raw1: the raw figures of the start / end pose if known (else evaluated here)."""
     manip, geo = kern.manipulator, kern.geo
     evaluations = 1
     if raw0 is None:
@@ -118,11 +119,13 @@ def _check_motion_compiled(kern: _Kernel, x0, x1, thr, tol, flags, criteria, fve
     stroke_t = stroke_exit(manip, x0, x1) if 'limit' in criteria else None
     fvec[len(fvec) - F_SCALARS + F_TCUT] = math.inf if stroke_t is None else stroke_t
     n = geo.figure_count
-    raw1 = np.empty(len(raw0))
+    want_raw1 = raw1 is None
+    if want_raw1:
+        raw1 = np.empty(len(raw0))
     state = np.empty(n, dtype=np.int64)
     out_f = np.empty((2, n))
     spent, best_j, best_t, located, certified, tau = _nb_entry_motion(
-        x0, x1, raw0, raw1, True, kern.pts3, fvec, geo.pair_points, flags, state, out_f)
+        x0, x1, raw0, raw1, want_raw1, kern.pts3, fvec, geo.pair_points, flags, state, out_f)
     evaluations += spent
     if stroke_t is not None:
         t_stroke = min(1.0, stroke_t + max(REFINE_FRACTION * tau, REFINE_MIN_STEP)) if stroke_t > 0 else 0.0
@@ -213,15 +216,25 @@ class MotionChecker:
         self._pose = checked_pose(pose, 'pose')
         self._raw = self._kern.raw(self._pose)
 
-    def check(self, end_pose, advance: bool = True) -> MotionCheck:
+    def check(self, end_pose, advance: bool = True, end_figures=None) -> MotionCheck:
         """Check the motion from the last approved pose to end_pose; if safe and `advance`,
-        end_pose becomes the new start."""
+        end_pose becomes the new start.
+
+        end_figures: the end pose's raw figures from its compiled safety check
+        (`FastChecker.check_with_motion_figures`), so that it is not evaluated a second time
+        (doc/design.md §8.4); None: evaluated here."""
         if self._pose is None:
             raise RuntimeError('MotionChecker.check: no start pose; call reset(pose) first')
         x1 = checked_pose(end_pose, 'end_pose')
+        raw1 = None
+        if end_figures is not None:
+            raw1 = np.array(end_figures, dtype=np.float64)    # a copy: it is kept as the start
+            if raw1.shape != self._raw.shape:
+                raise ValueError(f'end_figures: expected shape {self._raw.shape}, got '
+                                 f'{raw1.shape}')
         result, raw1 = _check_motion_compiled(self._kern, self._pose, x1, self._thr, self._tol,
                                               self._flags, self._criteria, self._fvec,
-                                              raw0=self._raw)
+                                              raw0=self._raw, raw1=raw1)
         if result.safe and advance:
             self._pose, self._raw = x1, raw1
         return result

@@ -5,10 +5,11 @@ to it from a given start pose (`motion.MotionChecker`: no tunnelling).
     checker = CommandChecker(manipulator, thresholds)
     verdict = checker.check(pose, start)     # pure: the caller keeps the start pose
 
-The motion is the straight line from the start to the pose with the guarantee of
-doc/design.md §8; without a start pose nothing is approved ('start_pose_unknown'), and which
-pose a later command starts from is the gate's decision (`cdpm_twin.gate`, §12). Poses in m
-and rad (`pose`).
+The end pose is evaluated once: the per-pose check also yields the figures the motion check
+needs at its end (doc/design.md §8.4). The motion is the straight line from the start to the
+pose with the guarantee of doc/design.md §8; without a start pose nothing is approved
+('start_pose_unknown'), and which pose a later command starts from is the gate's decision
+(`cdpm_twin.gate`, §12). Poses in m and rad (`pose`).
 """
 from __future__ import annotations
 
@@ -122,8 +123,9 @@ class CommandChecker:
         """Compile (or load from numba's cache) every kernel before the first real command."""
         pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
         self._fast.check(pose)
+        _fast, figures = self._fast.check_with_motion_figures(pose + 1e-4)
         probe = MotionChecker(self.manipulator, self.thresholds, start_pose=pose)
-        probe.check(pose + 1e-4)
+        probe.check(pose + 1e-4, end_figures=figures)
 
     def actuator_rates(self, pose, pose_rate) -> np.ndarray:
         """q dot (9,), m/s, of pose X (7,) moving at X dot (7,) (compiled, see
@@ -138,7 +140,8 @@ class CommandChecker:
         pose = as_pose_batch(pose)
         if pose.shape != (7,):
             raise ValueError(f'CommandChecker.check: expected one pose (7,), got {pose.shape}')
-        fast = self._fast.check(pose)
+        # one evaluation of the end pose serves both checks (doc/design.md §8.4)
+        fast, end_figures = self._fast.check_with_motion_figures(pose)
         if start is None:
             start_source = 'unknown'
         else:
@@ -148,6 +151,6 @@ class CommandChecker:
             memo = self._motion.pose
             if memo is None or not np.array_equal(memo, start):
                 self._motion.reset(start)
-            motion = self._motion.check(pose, advance=True)
+            motion = self._motion.check(pose, advance=True, end_figures=end_figures)
         return CommandVerdict(pose, start, fast, motion, self.manipulator, self.thresholds,
                               start_source)

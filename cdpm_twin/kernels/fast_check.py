@@ -35,6 +35,8 @@ from .check_work import (W_C, W_CAPS, W_COL6, W_D, W_M, W_OFFSETS, W_Q, W_SOA, W
                          W_T, W_TAU, W_THETA, W_UNITS, W_W, W_Y, make_work)
 from .fast_result import FastResult
 from .force_closure_margin import sector_margin
+from .motion_layout import (RAW_MARGIN, RAW_NU, RAW_SIGMA1, RAW_SIGMA6, RAW_SIGMA_MIN,
+                            raw_size)
 from .numba_cache import compile_notice
 from .segment_distance import pair_clearances
 from .small_linalg import (gram_minus_shift_is_pd, householder_qr_8x6, jacobi_singular_values,
@@ -291,6 +293,45 @@ def check_one(pose, geo, segs, pairs, rsum, row):
     return _check_into(pose, geo, segs, pairs, rsum, row, work)
 
 
+@numba.njit(**_JIT)
+def _motion_figures_into(row, work, n_pairs, raw):
+    """The motion check's raw figures of the pose just checked into raw (layout
+    `motion_layout`: eps (P), L (8), sigma_min(J), margin, sigma_6(A), sigma_1(A), nu), from
+    its row and scratch arrays: what `motion_figures._nb_raw` computes with LAPACK, here
+    without a second evaluation (doc/design.md §8.4). Only invariants of A and J are passed
+    on (singular values, margin, the smallest null-space row norm), no factor of either."""
+    for q in range(n_pairs):
+        raw[q] = row[O_CLEAR + q]
+    for k in range(8):
+        raw[n_pairs + k] = row[O_Q + k]
+    base = n_pairs + 8
+    raw[base + RAW_SIGMA_MIN] = row[O_SIGMA]
+    raw[base + RAW_MARGIN] = row[O_MARGIN]
+    # sigma(A) = sigma(R) exactly: the check itself may have bounded them only
+    _sigma_r(work)
+    svr = work[W_SVR]
+    raw[base + RAW_SIGMA6] = svr[5]
+    raw[base + RAW_SIGMA1] = svr[0]
+    nu = 0.0                    # rank < 6: as `motion_figures._nb_force_closure`
+    if row[O_RANK] == 6:
+        Q = work[W_Q]           # Q[:, 6:8]: an orthonormal basis of null(A)
+        nu = np.inf
+        for k in range(8):
+            nu = min(nu, math.sqrt(Q[k, 6] * Q[k, 6] + Q[k, 7] * Q[k, 7]))
+    raw[base + RAW_NU] = nu
+
+
+@numba.njit(**_JIT)
+def check_one_with_motion_figures(pose, geo, segs, pairs, rsum, row, raw):
+    """`check_one`, and from the same evaluation the motion check's raw figures of the pose
+    into raw (`_motion_figures_into`); 0, or -1 for a non-finite pose (raw untouched)."""
+    work = make_work(9 + segs.shape[0], pairs.shape[0])
+    status = _check_into(pose, geo, segs, pairs, rsum, row, work)
+    if status == 0:
+        _motion_figures_into(row, work, pairs.shape[0], raw)
+    return status
+
+
 _CHUNK = 256
 
 
@@ -474,6 +515,22 @@ class FastChecker:
             self._reference_tensions(np.asarray(pose, dtype=float)[None], row[None])
         return FastResult(row, self.thresholds)
 
+    def check_with_motion_figures(self, pose) -> tuple[FastResult, np.ndarray]:
+        """`check(pose)` and, from the same evaluation, the pose's raw figures for the motion
+        check (`MotionChecker.check(..., end_figures=...)`; layout `motion_layout`): the
+        command check evaluates its end pose once (doc/design.md §8.4)."""
+        pose = np.ascontiguousarray(pose, dtype=np.float64)
+        if pose.shape != (7,):
+            raise ValueError(f'pose: expected shape (7,), got {pose.shape}')
+        row = np.empty(self.width)
+        raw = np.empty(raw_size(len(self.pair_names), M_CABLES))
+        if check_one_with_motion_figures(pose, self._geo, self._segs, self._pairs, self._rsum,
+                                         row, raw) != 0:
+            raise ValueError('pose: contains NaN or inf')
+        if row[O_FALLBACK]:
+            self._reference_tensions(pose[None], row[None])
+        return FastResult(row, self.thresholds), raw
+
     def actuator_rates(self, pose, pose_rate) -> np.ndarray:
         """q dot (9,), m/s, of the pose X (7,) moving at X dot (7,) (m/s, Euler-angle rates
         rad/s, m/s): `kinematics.actuator_rates` compiled (~1 us instead of ~150 us)."""
@@ -646,6 +703,7 @@ def warm_up(manipulator: Manipulator | None = None, parallel: bool = False,
     checker = FastChecker(manipulator or thesis_manipulator())
     pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
     checker.check(pose)
+    checker.check_with_motion_figures(pose)
     checker.check_rows(pose[None])
     checker.safe_batch(pose[None])
     checker.safe(pose)

@@ -33,6 +33,7 @@ def _compile_part(part: str) -> None:
         from ..model import forward_kinematics
         fast = FastChecker(checker.manipulator)
         fast.check(pose)
+        fast.check_with_motion_figures(pose)       # the gate's end-pose check
         fast.actuator_rates(pose, np.zeros(7))     # the kinematics node's rates
         forward_kinematics.warm_up()
     else:
