@@ -15,6 +15,36 @@ _JIT = dict(cache=True, fastmath=False, error_model='numpy', nogil=True)
 _INLINE = dict(_JIT, inline='always')
 
 
+@numba.njit(**_INLINE)
+def sort_ascending(values, n):
+    """values[:n] sorted in place (insertion sort: a few values; np.sort compiles slowly)."""
+    for j in range(1, n):
+        key = values[j]
+        i = j - 1
+        while i >= 0 and values[i] > key:
+            values[i + 1] = values[i]
+            i -= 1
+        values[i + 1] = key
+
+
+@numba.njit(**_INLINE)
+def largest_gap(theta, n):
+    """(gap, start) of the largest gap between neighbouring angles theta[:n] (rad, sorted
+    ascending) on the circle: the gap and the angle it starts at, the first one on ties in
+    the order theta[1] - theta[0], ..., theta[n-1] - theta[n-2], then the wrap-around (as
+    np.argmax over np.diff(theta, append=theta[0] + 2 pi) in `motion_bounds`)."""
+    gap = theta[1] - theta[0]
+    start = theta[0]
+    for k in range(1, n - 1):
+        if theta[k + 1] - theta[k] > gap:
+            gap = theta[k + 1] - theta[k]
+            start = theta[k]
+    if theta[0] + 2.0 * math.pi - theta[n - 1] > gap:
+        gap = theta[0] + 2.0 * math.pi - theta[n - 1]
+        start = theta[n - 1]
+    return gap, start
+
+
 @numba.njit(**_JIT)
 def sector_margin(Q, theta):
     """statics.sector_margin of the null-space rows n_k = Q[k, 6:8]; theta (8,) scratch.
@@ -34,16 +64,8 @@ def sector_margin(Q, theta):
             theta[k] = reference
         else:
             theta[k] = math.atan2(Q[k, 7], Q[k, 6])
-    for j in range(1, 8):
-        key = theta[j]
-        i = j - 1
-        while i >= 0 and theta[i] > key:
-            theta[i + 1] = theta[i]
-            i -= 1
-        theta[i + 1] = key
-    gap = theta[0] + 2.0 * math.pi - theta[7]
-    for k in range(7):
-        gap = max(gap, theta[k + 1] - theta[k])
+    sort_ascending(theta, 8)
+    gap, _start = largest_gap(theta, 8)
     margin = -math.cos(0.5 * gap)
     if any_zero:
         margin = min(margin, 0.0)

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..model.tolerances import MARGIN_NOISE, RANK_TOLERANCE
 from .body_pose import anchor_offset, body_rotation
-from .force_closure_margin import sector_margin
+from .force_closure_margin import largest_gap, sector_margin, sort_ascending
 from .motion_layout import (LENGTH_FRACTION, SB_ACCEL, SB_OFFSET, SB_RATE, SB_SCALARS,
                             SB_SPEED)
 from .segment_distance import segment_squared_distance
@@ -120,18 +120,6 @@ def _nb_force_closure(amat):
     if abs(margin) <= MARGIN_NOISE * (s1 / s6):
         margin = 0.0
     return margin, s6, s1, nu, u_mat, sv, vh
-
-
-@numba.njit(**_NBI)
-def _nb_sort(values):
-    """In-place insertion sort (a few values; np.sort compiles slowly)."""
-    for k in range(1, values.shape[0]):
-        value = values[k]
-        i = k - 1
-        while i >= 0 and values[i] > value:
-            values[i + 1] = values[i]
-            i -= 1
-        values[i + 1] = value
 
 
 @numba.njit(**_NBI)
@@ -303,18 +291,18 @@ def _nb_quadratic(value, slope, curvature):
 
 
 @numba.njit(**_NBI)
-def _nb_jacobian_steps(f, thr_s, jac, jdot, cap, rate_j, acc_j):
-    """(forward, backward) certified steps of sigma_min(J) - thr_s (as `jacobian_steps`)."""
+def _nb_jacobian_steps(f, thr_s, u_mat, sv, vh, jdot, cap, rate_j, acc_j):
+    """(forward, backward) certified steps of sigma_min(J) - thr_s (as `jacobian_steps`),
+    from the SVD U, s, Vh of J that gave f."""
     if not f > 0:
         return 0.0, 0.0
     lip = min(cap, _nb_div(f, rate_j))
-    u_mat, sv, vh = np.linalg.svd(jac)
     n = sv.shape[0]
     s1, s2, top = sv[n - 1], sv[n - 2], sv[0]
     lam_dot = 0.0
-    for r in range(jac.shape[0]):
+    for r in range(u_mat.shape[0]):
         row = 0.0
-        for c in range(jac.shape[1]):
+        for c in range(vh.shape[1]):
             row += jdot[r, c] * vh[n - 1, c]
         lam_dot += u_mat[r, n - 1] * row
     lam_dot *= 2.0 * s1
@@ -367,17 +355,8 @@ def _nb_fc_steps(f, thr_fc, s6, s1, nu, u_mat, sv, vh, adot, cap, rate_a, acc_a)
     order = np.empty(m)
     for k in range(m):
         order[k] = theta[k]
-    _nb_sort(order)
-    # the largest gap, first one on ties (as np.argmax in `force_closure_steps`)
-    best_gap = order[1] - order[0]
-    start = order[0]
-    for k in range(1, m - 1):
-        if order[k + 1] - order[k] > best_gap:
-            best_gap = order[k + 1] - order[k]
-            start = order[k]
-    if order[0] + 2.0 * math.pi - order[m - 1] > best_gap:
-        best_gap = order[0] + 2.0 * math.pi - order[m - 1]
-        start = order[m - 1]
+    sort_ascending(order, m)
+    best_gap, start = largest_gap(order, m)        # l*: the middle of the largest gap
     middle = start + 0.5 * best_gap
     lx, ly = -math.cos(middle), -math.sin(middle)
     d0 = min(cap, _nb_div(nu * s6, 4.0 * rate_a))
@@ -471,8 +450,9 @@ def _nb_figure(j, t, x0, x1, frame, local, upper, axis, column_length, pair_poin
     _nb_exact_rates(x, x0, x1, pts, offsets, rot, axis, upper, m, jdot, adot)
     cap, rate_j, rate_a, acc_j, acc_a = _nb_rates(lengths, sb, upper)
     if j == n_pairs + 2 * m:
-        f = _nb_sigma_min(jac) - thr_s
-        hf, hb = _nb_jacobian_steps(f, thr_s, jac, jdot, cap, rate_j, acc_j)
+        u_mat, sv, vh = np.linalg.svd(jac)         # sigma_min(J) and its steps: one SVD
+        f = sv[sv.shape[0] - 1] - thr_s
+        hf, hb = _nb_jacobian_steps(f, thr_s, u_mat, sv, vh, jdot, cap, rate_j, acc_j)
         return f, hf, hb
     margin, s6, s1, nu, u_mat, sv, vh = _nb_force_closure(amat)
     f = margin - thr_fc
