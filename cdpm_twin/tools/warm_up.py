@@ -33,6 +33,7 @@ def _compile_part(part: str) -> None:
         from ..model import forward_kinematics
         fast = FastChecker(checker.manipulator)
         fast.check(pose)
+        fast.check_with_motion_figures(pose)       # the gate's end-pose check
         fast.actuator_rates(pose, np.zeros(7))     # the kinematics node's rates
         forward_kinematics.warm_up()
     else:
@@ -43,10 +44,9 @@ def _compile_part(part: str) -> None:
 
 def _kernels_cached() -> bool:
     """Every kernel module of the nodes has a cache index for its present sources."""
-    from ..analyses import motion
-    from ..kernels import fast_check, fk_kernel, numba_cache
+    from ..kernels import fast_check, fk_kernel, motion_kernel, numba_cache
     return all(numba_cache.cache_is_warm(module.__file__)
-               for module in (fast_check, motion, fk_kernel))
+               for module in (fast_check, motion_kernel, fk_kernel))
 
 
 def _compile_in_parallel(parts) -> None:
