@@ -3,9 +3,9 @@
 `SourceKeyedCacheLocator` caches a module's functions under `cache_root()/<module>-<digest>/`,
 the digest covering the module's own source and every module of this package it imports
 (transitively), so identical sources share one cache wherever they are installed and an edit
-of any dependency gives a fresh compile. Importing this module registers the locator
-(cdpm_twin/model/__init__.py does, before any kernel is defined). Why numba's own keying is
-not enough: doc/design.md §15.
+of any dependency gives a fresh compile. Importing this module registers the locator (the
+`kernels` and `analyses` packages do, before any of their kernels is defined). Why numba's
+own keying is not enough: doc/design.md §15.
 """
 from __future__ import annotations
 
