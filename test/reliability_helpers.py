@@ -392,22 +392,27 @@ def streamer_main(options) -> int:
     from cdpm_twin.nodes.safety_monitor import STREAM_QOS
     from sensor_msgs.msg import JointState
 
-    stopping = []
-    signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     out = open(options.out, 'a', encoding='utf-8')
 
     def note(entry):
         out.write(json.dumps(entry) + '\n')
         out.flush()
 
-    rclpy.init()
+    # SIGINT (processes.stop) and SIGTERM only ask the loop to stop: a KeyboardInterrupt (or
+    # rclpy's handler shutting the context down) right after a publish returned, before the
+    # count, left a published command out of 'sent' (an approval "no command had", seen once)
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
+    signal.signal(signal.SIGINT, lambda *_: stopping.append(1))
     node = rclpy.create_node(f'streamer_{os.getpid()}')
     pub = node.create_publisher(JointState, options.topic, STREAM_QOS)
     sent = 0
     k = options.start_k
     try:
         deadline = time.monotonic() + 30.0
-        while pub.get_subscription_count() < options.wait_subscribers:
+        while pub.get_subscription_count() < options.wait_subscribers and not stopping:
             if time.monotonic() > deadline:
                 note({'error': 'no subscriber'})
                 return 1
@@ -441,13 +446,14 @@ def streamer_main(options) -> int:
         elapsed = time.monotonic() - t0
         note({'done': True, 'sent': sent, 'first_k': options.start_k, 'last_k': k - 1,
               'elapsed_s': elapsed, 'rate_hz': sent / elapsed if elapsed > 0 else 0.0,
-              't': time.time()})
-        # let reliable delivery finish before the writer goes away: what a writer had not
-        # delivered when it is destroyed is lost with no one to report it
-        from rclpy.duration import Duration
-        acked = pub.wait_for_all_acked(Duration(seconds=10.0))
-        note({'all_acked': bool(acked), 't': time.time()})
-        time.sleep(0.2)
+              't': time.time(), 'interrupted': bool(stopping)})
+        if not stopping:
+            # let reliable delivery finish before the writer goes away: what a writer had not
+            # delivered when it is destroyed is lost with no one to report it
+            from rclpy.duration import Duration
+            acked = pub.wait_for_all_acked(Duration(seconds=10.0))
+            note({'all_acked': bool(acked), 't': time.time()})
+            time.sleep(0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         note({'done': True, 'interrupted': True, 'sent': sent, 'first_k': options.start_k,
               'last_k': k - 1, 't': time.time()})
