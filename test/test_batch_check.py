@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from cdpm_twin.kernels import batch_check, fast_check
-from cdpm_twin.kernels.fast_check import FastChecker
+from cdpm_twin.kernels.fast_checker import FastChecker
 from cdpm_twin.model import tolerances
 from cdpm_twin.model.manipulator import thesis_manipulator
 from cdpm_twin.model.safety import SafetyThresholds

@@ -8,7 +8,7 @@ import yaml
 
 from cdpm_twin.analyses.trajectory import thesis_trajectory
 from cdpm_twin.kernels import body_pose, check_layout, fast_check, small_linalg
-from cdpm_twin.kernels.fast_check import FastChecker
+from cdpm_twin.kernels.fast_checker import FastChecker
 from cdpm_twin.model import statics
 from cdpm_twin.model.kinematics import inverse_kinematics
 from cdpm_twin.model.manipulator import (load_manipulator, manipulator_from_dict,

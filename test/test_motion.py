@@ -25,7 +25,7 @@ from cdpm_twin.analyses.motion import (MOTION_CRITERIA, MotionChecker, check_mot
                                        step_rate_bounds)
 from cdpm_twin.analyses.trajectory import thesis_trajectory
 from cdpm_twin.kernels import motion_layout
-from cdpm_twin.kernels.fast_check import FastChecker
+from cdpm_twin.kernels.fast_checker import FastChecker
 from cdpm_twin.model.collision import capsule_segments, clearances, collision_model
 from cdpm_twin.model.kinematics import (inverse_kinematics, jacobian_conditioning,
                                         jacobian_twist, structure_matrix)

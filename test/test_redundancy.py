@@ -35,7 +35,7 @@ def checker(manip, thresholds):
     """The compiled check (what the kinematics node resolves strokes with): the long
     trajectories below are resolved with it and checked with the numpy reference;
     test_given_strokes... and test_compiled_check... show that both resolve alike."""
-    from cdpm_twin.kernels.fast_check import FastChecker
+    from cdpm_twin.kernels.fast_checker import FastChecker
     return FastChecker(manip, thresholds)
 
 
@@ -193,7 +193,7 @@ def test_compiled_check_gives_the_same_strokes(manip, thresholds, rotation_poses
     """resolve_stroke with the FastChecker (what the kinematics node runs) against the numpy
     check_poses path: the same stroke (1e-12 m), margin and verdict, on the thesis rotation
     (online, step-limited) and on random 6-DOF poses (whole range)."""
-    from cdpm_twin.kernels.fast_check import FastChecker
+    from cdpm_twin.kernels.fast_checker import FastChecker
     checker = FastChecker(manip, thresholds)
     rng = np.random.default_rng(3)
     random6 = np.column_stack([rng.uniform(2, 8, (80, 3)), rng.normal(0, 0.15, (80, 3))])

@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from ..kernels.fast_check import FastChecker, FastResult
+from ..kernels.fast_checker import FastChecker, FastResult
 from ..model.forward_kinematics import (STATUS_CONVERGED, ForwardKinematicsResult,
                                         forward_kinematics)
 from ..model.manipulator import Manipulator

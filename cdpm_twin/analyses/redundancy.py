@@ -141,7 +141,7 @@ def evaluate_strokes(manipulator: Manipulator, poses6, strokes,
                      scales: MarginScales | None = None, checker=None) -> StrokeMargins:
     """Margins of poses (n, 6) at strokes (n, k) (m): one batched safety check of n*k poses.
 
-    checker: optional `fast_check.FastChecker` of this manipulator: the compiled check (same
+    checker: optional `fast_checker.FastChecker` of this manipulator: the compiled check (same
     figures to 1e-12, ~100x faster) instead of `check_poses`; its thresholds are used, and
     `thresholds`, if given, must equal them."""
     poses6 = _poses6(poses6).reshape(-1, 6)

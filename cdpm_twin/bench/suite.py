@@ -7,7 +7,7 @@ and the JSON records the machine (CPU model, cores, load, versions, OPENBLAS_COR
 Timing on a shared 2-core machine is noisy: compare figures of one run with each other, not
 across runs. Rows:
 
-1. full safety check of one pose, time per call (median): `fast_check.FastChecker.check`
+1. full safety check of one pose, time per call (median): `fast_checker.FastChecker.check`
    against the straightforward way (check_poses' pipeline with scipy HiGHS force closure,
    statics.force_closure_lp) and check_poses itself. Goal <= 20 us.
 2. batched full check on ONE core (numba threads = 1), poses/s: `FastChecker.check_rows`
@@ -579,7 +579,7 @@ def row3(ctx) -> dict:
 
 
 def row6(ctx) -> dict:
-    from ..kernels.fast_check import O_BITS
+    from ..kernels.check_layout import O_BITS
     try:
         workspace = importlib.import_module('cdpm_twin.analyses.workspace')
         sweep, box_grid = workspace.sweep_workspace, workspace.box_grid
@@ -1191,7 +1191,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(quick: bool = False, repeat: int | None = None, rows=ROWS, simd: bool = True) -> dict:
-    from ..kernels.fast_check import FastChecker, warm_up
+    from ..kernels.fast_checker import FastChecker, warm_up
     from ..model.manipulator import package_share_path, thesis_manipulator
     from ..model.safety import load_thresholds
     began = time.perf_counter()

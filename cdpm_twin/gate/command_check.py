@@ -1,5 +1,5 @@
 """The safety check of one command, as the safety monitor runs it: the commanded pose itself
-(every criterion of `safety.check_poses`, compiled: `fast_check.FastChecker`) and the motion
+(every criterion of `safety.check_poses`, compiled: `fast_checker.FastChecker`) and the motion
 to it from a given start pose (`motion.MotionChecker`: no tunnelling).
 
     checker = CommandChecker(manipulator, thresholds)
@@ -18,7 +18,7 @@ import dataclasses
 import numpy as np
 
 from ..analyses.motion import DEFAULT_TOLERANCE, MotionCheck, MotionChecker
-from ..kernels.fast_check import FastChecker, FastResult
+from ..kernels.fast_checker import FastChecker, FastResult
 from ..model.collision import collision_model
 from ..model.manipulator import Manipulator
 from ..model.pose import as_pose_batch

@@ -1,4 +1,4 @@
-"""The figures of one pose's compiled safety check (`fast_check.FastChecker.check`) as named
+"""The figures of one pose's compiled safety check (`fast_checker.FastChecker.check`) as named
 properties of its packed row (layout `check_layout.ROW_FIELDS`; names and units as in
 `safety.SafetyReport`).
 """

@@ -27,7 +27,7 @@ from sensor_msgs.msg import JointState
 from ..model.manipulator import package_share_path
 from ..analyses.redundancy import resolve_stroke
 from ..kernels import fast_check
-from ..kernels.fast_check import FastChecker
+from ..kernels.fast_checker import FastChecker
 from ..model.safety import thresholds_from_parameters
 from .draining import RECEIVE_QOS, DrainingSubscription
 from .gate_state import GATE_STATE_QOS, GATE_STATE_TOPIC

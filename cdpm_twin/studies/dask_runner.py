@@ -88,7 +88,7 @@ def warm_workers(client) -> dict:
 def _warm_kernels() -> float:
     import numpy as np
 
-    from ..kernels.fast_check import FastChecker
+    from ..kernels.fast_checker import FastChecker
     from ..model.manipulator import thesis_manipulator
     started = time.perf_counter()
     FastChecker(thesis_manipulator()).check_rows(np.array([[5.0, 5.0, 4.5, 0, 0, 0, 3.0]]))

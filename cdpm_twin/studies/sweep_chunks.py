@@ -3,7 +3,7 @@
 A sweep (`SweepSpec`) is every position of a `workspace.Grid` (O2 in CS1, m) x every
 orientation of a set (phi_x, phi_y, phi_z, rad) x every stroke of a grid (s23, m), judged by
 the criteria of `workspace.WORKSPACE_CRITERIA` with the compiled check
-(`fast_check.FastChecker.check_rows`; verdict bits equal to `safety.check_poses`'s).
+(`fast_checker.FastChecker.check_rows`; verdict bits equal to `safety.check_poses`'s).
 
 A chunk is a block of positions x a block of orientations, all strokes. `check_chunk`
 returns no per-pose rows, only what the reduction needs (per criterion c):
@@ -32,12 +32,13 @@ import numpy as np
 
 from ..analyses.redundancy import _CompiledFigures, stroke_margins
 from ..analyses.workspace import WORKSPACE_CRITERIA, Grid, WorkspaceSweep
-from ..kernels.fast_check import (BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_LIMIT,
-                                  BIT_WRENCH, O_BITS, FastChecker)
+from ..kernels.check_layout import (BIT_COLLISION, BIT_FORCE_CLOSURE, BIT_JACOBIAN, BIT_LIMIT,
+                                    BIT_WRENCH, O_BITS)
+from ..kernels.fast_checker import FastChecker
 from ..model.manipulator import Manipulator
 from ..model.safety import SafetyThresholds
 
-# verdict bits (fast_check.BIT_*) whose absence makes each criterion pass
+# verdict bits (check_layout.BIT_*) whose absence makes each criterion pass
 CRITERION_BITS = {
     'within_limits': BIT_LIMIT,
     'collision_free': BIT_COLLISION,

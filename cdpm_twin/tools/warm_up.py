@@ -29,7 +29,7 @@ def _compile_part(part: str) -> None:
     checker = CommandChecker(thesis_manipulator())
     pose = np.array([5.0, 5.0, 4.5, 0.0, 0.0, 0.0, 2.0])
     if part == 'pose_and_fk':
-        from ..kernels.fast_check import FastChecker
+        from ..kernels.fast_checker import FastChecker
         from ..model import forward_kinematics
         fast = FastChecker(checker.manipulator)
         fast.check(pose)
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
         _compile_part(options.part)
         return 0
     from ..gate.command_check import CommandChecker
-    from ..kernels.fast_check import warm_up
+    from ..kernels.fast_checker import warm_up
     from ..kernels.numba_cache import cache_root
     from ..model.manipulator import thesis_manipulator
     start = time.perf_counter()
