@@ -17,8 +17,7 @@ nodes is sampled with psutil during the run.
   nothing unchecked is forwarded: every approved_setpoints message is for a command that was
   sent, safe per check_poses, with the IK positions, in command order. A status more than
   1 s after the previous one under the flood, by when it was published (header stamps) or
-  when it arrived at the probe, fails the long run; the CI run reports the gaps only (they
-  are missed on this 2-core machine at times: issue 17, not a silent pass).
+  when it arrived at the probe, fails the test (CI and long run).
 No timing assertion beyond these liveness bounds.
 """
 import gc
@@ -42,6 +41,7 @@ DOMAIN_ID = module_domain(1)
 PARAMS = os.path.join(REPO_ROOT, 'params')
 LIVENESS_S = 1.0          # /diagnostics at least this often, from each node
 RSS_GROWTH_MAX = 150 * 2**20
+QUIET_S = 1.0             # a run is over when nothing has changed for this long
 
 
 class Twin:
@@ -84,6 +84,22 @@ class Twin:
         return ({k: int(v) for k, v in monitor.items() if v.lstrip('-').isdigit()},
                 {k: int(v) for k, v in kinematics.items() if v.lstrip('-').isdigit()})
 
+    def settled(self, code, timeout=30.0):
+        """The counters and this run's approved rows once nothing has changed for QUIET_S."""
+        last, since = None, time.monotonic()
+        deadline = since + timeout
+        while True:
+            time.sleep(0.25)
+            m1, k1 = self.counters(time.monotonic())
+            rows = [r for r in approved_rows(self.approved_path)
+                    if stream_index(r['stamp'])[1] == code]
+            state = (m1, k1, len(rows))
+            now = time.monotonic()
+            if state != last:
+                last, since = state, now
+            elif now - since >= QUIET_S or now > deadline:
+                return m1, k1, rows
+
     def run(self, rate_hz, duration_s):
         """Stream for duration_s at rate_hz; returns the figures of the run."""
         self.runs += 1
@@ -114,11 +130,10 @@ class Twin:
         summary = [r for r in read_jsonl(out) if r.get('done')][-1]
         sent = summary['sent']
         self.next_k = summary['last_k'] + 1
-        # let the twin work off its queues, then read the counters
-        time.sleep(1.5)
-        m1, k1 = self.counters(time.monotonic())
-        rows = [r for r in approved_rows(self.approved_path)
-                if stream_index(r['stamp'])[1] == code]
+        # let the twin work off its queues (on a loaded machine that takes more than a
+        # fixed wait): the counters read once the nodes' counts and the recorder's rows have
+        # not changed for QUIET_S
+        m1, k1, rows = self.settled(code)
         monitor_times = [t for t, _ in self.probe.statuses(MONITOR_STATUS + 'verdicts',
                                                            t_start)]
         kinematics_times = [t for t, _ in self.probe.statuses(KINEMATICS_STATUS, t_start)]
@@ -257,7 +272,7 @@ def test_1khz_stream_for_a_minute_has_zero_loss(twin):
     stream(twin, 1000.0, 60.0)
 
 
-def flood(twin, duration_s, liveness=False):
+def flood(twin, duration_s):
     run = twin.run(10_000.0, duration_s)
     report(f'10 kHz flood for {duration_s} s', run)
     sent = run['sent']
@@ -276,15 +291,11 @@ def flood(twin, duration_s, liveness=False):
     assert len(run['rows']) <= mon['approved'] <= len(run['rows']) + lost, (mon, lost)
     for name, (first, peak, _) in run['rss'].items():
         assert peak - first <= RSS_GROWTH_MAX, f'{name} RSS grew {first} -> {peak}'
-    # Open: a status more than 1 s after the previous one, by the header stamps (when the node
-    # published: the kinematics node's timer starved for 1.5 s before it published from the
-    # command path as well; measured since on a quiet machine: <= 0.70 s kinematics, <= 0.83 s
-    # monitor in 15 floods) or by arrival at the probe (delivery on a CPU-bound 2-core
-    # machine: the streamer, both nodes, the recorder and the probe share it).
+    # Each node's status at least every LIVENESS_S throughout the flood, by when it was
+    # published (its header stamps) and by when it arrived at the probe.
     published = run['published_gap_s']
     gaps = {'monitor': run['gap_monitor_s'], 'kinematics': run['gap_kinematics_s']}
-    if liveness:
-        assert max(*gaps.values(), *published.values()) <= LIVENESS_S, (published, gaps)
+    assert max(*gaps.values(), *published.values()) <= LIVENESS_S, (published, gaps)
     return run
 
 
@@ -297,5 +308,5 @@ def test_10khz_flood_stays_responsive_and_counts_drops(twin):
 @pytest.mark.slow
 @pytest.mark.skipif(not LONG, reason='long run: set CDPM_TWIN_LONG=1')
 def test_10khz_flood_for_10_s(twin):
-    flood(twin, 10.0, liveness=True)
+    flood(twin, 10.0)
     stream(twin, 1000.0, 2.0)

@@ -32,6 +32,21 @@ BACKLOG_KEEP_NEWEST = 1000
 BACKLOG_BUDGET_S = 0.05
 
 
+# While a backlog waits (overload), the /diagnostics status is due at this fraction of its
+# period: under a flood on a loaded 2-core machine a node's main thread was measured runnable
+# and not run for 0.88 s, and a status every 0.25 s (period 0.5 s) keeps its 1 s liveness
+# bound through such a stall; a status costs 0.1-0.3 ms.
+BACKLOG_STATUS_FACTOR = 0.5
+
+
+def status_due_s(period_s: float, subscriptions) -> float:
+    """How long after the last /diagnostics status the next one is due [s]: `period_s`, or
+    BACKLOG_STATUS_FACTOR of it while any of the draining `subscriptions` has a backlog."""
+    if any(sub.waiting for sub in subscriptions):
+        return period_s * BACKLOG_STATUS_FACTOR
+    return period_s
+
+
 class DrainingSubscription:
     """A subscription that takes the whole backlog of its DDS queue inside its callback.
 
@@ -40,8 +55,8 @@ class DrainingSubscription:
     of at most `keep_newest` messages, hands them to `handler` oldest first, and takes the
     backlog again after each one, so the DDS queue stays short. When more than `keep_newest`
     wait, the oldest are discarded unhandled and counted. After `budget_s` the callback returns
-    (timers get their turn); what is still queued is handled by the next callback or by a timer
-    every `resume_period_s`.
+    (timers get their turn); what is still queued is handled by the first callback after
+    `resume_period_s` or by a timer every `resume_period_s`.
 
         received  - messages taken from DDS
         overload  - of those, discarded unhandled (never passed to `handler`)
@@ -58,6 +73,14 @@ class DrainingSubscription:
     counts) but handles nothing while the other has messages waiting: it never delays the
     other's work by more than one handled message.
 
+    With `due_work` (a function of the node that does its periodic work if it is due: the
+    /diagnostics status, the monitor's gate_state), that work runs from the message path as
+    well: after every message the executor hands over and every handled one. Under a flood the
+    EventsExecutor queues one event per arriving message, and a timer's event waits behind all
+    of them (measured: statuses 1.3 s apart, and a paused subscription not resumed for 0.9 s,
+    in a 10 kHz flood); so a paused subscription also resumes from the message path once
+    `resume_period_s` has passed, not only from its timer.
+
     So received = handled + overload + waiting, and with `RECEIVE_QOS` every message a matched
     reliable writer published is in received or lost. Order is kept (oldest first); nothing
     is handled twice.
@@ -67,7 +90,7 @@ class DrainingSubscription:
                  keep_newest: int = BACKLOG_KEEP_NEWEST, budget_s: float = BACKLOG_BUDGET_S,
                  resume_period_s: float = 0.02,
                  yield_to: 'DrainingSubscription | None' = None,
-                 screen=None, on_screened=None):
+                 screen=None, on_screened=None, due_work=None):
         """screen(data: bytes) / on_screened(error): with `screen`, messages are taken
         serialised and screened before they are deserialised (messages.
         screen_serialized_command: an oversize message costs no deserialisation, a NUL byte
@@ -86,7 +109,10 @@ class DrainingSubscription:
         self._yield_to = yield_to
         self._budget_s = float(budget_s)
         self._queue = collections.deque(maxlen=int(keep_newest))
-        self._paused = False                    # budget used up: the timer resumes (_work)
+        self._paused = False                    # budget used up: resumed after resume_period_s
+        self._paused_at = 0.0                   # time.monotonic() when it paused
+        self._resume_period_s = float(resume_period_s)
+        self._due_work = due_work if due_work is not None else (lambda: None)
         self._screen, self._on_screened = screen, on_screened
         self.screened_out = 0                   # handed to on_screened instead of handler
         self.screened_work_max_s = 0.0          # the most CPU one of those took [s] (below)
@@ -176,11 +202,13 @@ class DrainingSubscription:
     def _on_message(self, msg) -> None:
         self._without_info += 1
         self._put(msg)
-        if self._paused:
-            # a callback used up its budget: until the timer resumes, message events only
-            # queue (cheap), so that the executor reaches the timers queued behind them
-            return
         try:
+            if (self._paused
+                    and time.monotonic() - self._paused_at < self._resume_period_s):
+                # a callback used up its budget: for resume_period_s message events only
+                # queue (cheap), so that the executor reaches what is queued behind them
+                self._due_work()
+                return
             self._work()
         except Exception:
             self._raise_unless_shut_down()
@@ -213,6 +241,7 @@ class DrainingSubscription:
         other = self._yield_to
         if other is not None and other.waiting:
             self._take_backlog()      # counted; handled once the other one has caught up
+            self._due_work()
             return
         deadline = time.monotonic() + self._budget_s
         if self.lost_source == 'sequence_gaps':
@@ -222,10 +251,13 @@ class DrainingSubscription:
             self._single_publisher = single
         self._take_backlog()
         queue = self._queue
+        due_work = self._due_work
         while queue:
             self._handle(queue.popleft())
-            if time.monotonic() > deadline:
-                self._paused = True
+            due_work()
+            now = time.monotonic()
+            if now > deadline:
+                self._paused, self._paused_at = True, now
                 return
             self._take_backlog()
         self._paused = False

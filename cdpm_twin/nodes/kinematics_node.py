@@ -29,7 +29,7 @@ from ..analyses.redundancy import resolve_stroke
 from ..kernels import fast_check
 from ..kernels.fast_check import FastChecker
 from ..model.safety import thresholds_from_parameters
-from .draining import RECEIVE_QOS, DrainingSubscription
+from .draining import RECEIVE_QOS, DrainingSubscription, status_due_s
 from .gate_state import GATE_STATE_QOS, GATE_STATE_TOPIC
 from .kernel_readiness import KernelReadiness
 from .parameters import (StartupError, declare_table, file_parameters, frame_id_parameter,
@@ -126,20 +126,23 @@ class KinematicsNode(Node):
             DrainingSubscription(self, JointState, 'pose_command', self._on_pose_command,
                                  RECEIVE_QOS, screen=screen_joint_state,
                                  on_screened=lambda e: self._drop('pose_command',
-                                                                  error_stamp(e), e)),
+                                                                  error_stamp(e), e),
+                                 due_work=self._due_work),
             DrainingSubscription(self, PoseStamped, 'pose_command_6dof',
                                  self._on_pose_command_6dof, RECEIVE_QOS,
                                  screen=screen_pose_stamped,
                                  on_screened=lambda e: self._drop('pose_command_6dof',
-                                                                  error_stamp(e), e))]
+                                                                  error_stamp(e), e),
+                                 due_work=self._due_work)]
         # the monitor's gate_state (20 Hz): silent for MONITOR_TIMEOUT_S means it is gone
         self._gate_state_time: float | None = None
         self._gate_state_text = ''
         self.create_subscription(DiagnosticStatus, GATE_STATE_TOPIC, self._on_gate_state,
                                  GATE_STATE_QOS)
         self._diagnostics_due_s = self._diagnostics_period_s * DIAGNOSTICS_TIMER_FACTOR
+        self._last_watch_time = -np.inf             # of the last look at the monitor
         self.create_timer(self._diagnostics_due_s, self._publish_diagnostics)
-        self.create_timer(MONITOR_WATCH_PERIOD_S, lambda: self._publish_diagnostics(True))
+        self.create_timer(MONITOR_WATCH_PERIOD_S, self._watch_monitor)
         self.get_logger().info(
             f"manipulator '{self._manipulator.name}' from {self._manipulator_file}; "
             f"frame '{self._frame_id}'")
@@ -235,11 +238,6 @@ class KinematicsNode(Node):
         # The pose goes out first: the monitor's check is on the critical path, candidates not.
         self._pose_pub.publish(pose_message(command))
         self._forwarded += 1
-        # Under a flood the command callbacks run back to back and the EventsExecutor runs
-        # the diagnostics timer late (measured: 1.5 s without a status at 10 kHz); the
-        # status is published from here as well when it is due (~0.1 us to check).
-        if time.monotonic() - self._last_diagnostics_time >= self._diagnostics_due_s:
-            self._publish_diagnostics()
         if self._candidate_pub.get_subscription_count() == 0:
             # nobody listens: rclpy would still build and serialise the message (~50 us of a
             # ~300 us command at 1 kHz); computed again as soon as a subscriber is matched
@@ -270,6 +268,23 @@ class KinematicsNode(Node):
                 and now - self._gate_state_time <= MONITOR_TIMEOUT_S)
 
     # -- diagnostics ---------------------------------------------------------------------------
+    def _due_work(self) -> None:
+        """What the timers do, if due: called from the command path (draining.py) after each
+        command, because under a flood the EventsExecutor runs a timer only after every
+        message event queued before it (measured: 1.5 s without a status at 10 kHz).
+        ~0.3 us when nothing is due."""
+        now = time.monotonic()
+        if (now - self._last_diagnostics_time
+                >= status_due_s(self._diagnostics_due_s, self._commands)):
+            self._publish_diagnostics()
+        elif now - self._last_watch_time >= MONITOR_WATCH_PERIOD_S:
+            self._watch_monitor()
+
+    def _watch_monitor(self) -> None:
+        """A status at once when the monitor's liveness (or the kernels' state) changes."""
+        self._last_watch_time = time.monotonic()
+        self._publish_diagnostics(only_on_change=True)
+
     def _publish_diagnostics(self, only_on_change: bool = False) -> None:
         now = time.monotonic()
         monitor_alive = self._monitor_alive(now)

@@ -45,7 +45,7 @@ from ..model.collision import collision_model
 from ..model.pose import POSE_NAMES
 from ..model.robot_description import urdf_description
 from ..model.safety import thresholds_from_parameters
-from .draining import RECEIVE_QOS, DrainingSubscription
+from .draining import RECEIVE_QOS, DrainingSubscription, status_due_s
 from .gate_state import (ACTIVE, GATE_STATE_PERIOD_S, GATE_STATE_QOS, GATE_STATE_TOPIC,
                          HOLDING, INACTIVE, NOT_READY, START_POSE_UNKNOWN, STREAM_STALE,
                          gate_state_message, gid_hex)
@@ -304,17 +304,20 @@ class SafetyMonitor(LifecycleNode):
         self._pose_sub = DrainingSubscription(
             self, JointState, 'pose_to_check', self._on_pose_to_check, RECEIVE_QOS,
             screen=screen_joint_state, on_screened=lambda e: self._reject(
-                'pose_to_check', stamp_text(error_stamp(e)), e.reason))
+                'pose_to_check', stamp_text(error_stamp(e)), e.reason),
+            due_work=self._due_work)
         # the kinematics node's notices of malformed commands, for 'rejected' verdicts, after
         # the checks (yield_to): what does not fit is counted (rejection_notices_dropped) and
         # gets no verdict here (such a command was never forwarded, let alone approved)
         self._rejection_sub = DrainingSubscription(
             self, DiagnosticStatus, REJECTION_TOPIC, self._on_rejection_notice, RECEIVE_QOS,
-            budget_s=0.01, yield_to=self._pose_sub)
-        # One timer for staleness, the publisher watch and the periodic /diagnostics.
-        tick = min(self._diagnostics_period_s, self._command_timeout_s / 4.0,
-                   GATE_STATE_PERIOD_S)
-        self.create_timer(tick, self._on_timer)
+            budget_s=0.01, yield_to=self._pose_sub, due_work=self._due_work)
+        # One timer for staleness, the publisher watch, gate_state and the periodic
+        # /diagnostics; run from the command path as well when due (_due_work).
+        self._tick_s = min(self._diagnostics_period_s, self._command_timeout_s / 4.0,
+                           GATE_STATE_PERIOD_S)
+        self._last_tick_time = -math.inf
+        self.create_timer(self._tick_s, self._on_timer)
         self.get_logger().info(
             f"manipulator '{self._manipulator.name}' from {self._manipulator_file}; frame "
             f"'{self._frame_id}'; thresholds {self._thresholds}")
@@ -656,7 +659,16 @@ class SafetyMonitor(LifecycleNode):
                                                 self._marker_lifetime_s))
 
     # -- diagnostics ---------------------------------------------------------------------------
+    def _due_work(self) -> None:
+        """The timer's work, if due: called from the command path (draining.py) after each
+        command, because under a flood the EventsExecutor runs a timer only after every
+        message event queued before it (measured: 1.3 s without a status, and so without
+        gate_state, in a 10 kHz flood). ~0.3 us when nothing is due."""
+        if time.monotonic() - self._last_tick_time >= self._tick_s:
+            self._on_timer()
+
     def _on_timer(self) -> None:
+        self._last_tick_time = time.monotonic()
         self._driver_subscribers = (self._trajectory_pub.get_subscription_count(),
                                     self._positions_pub.get_subscription_count())
         self._watch_publishers()
@@ -773,7 +785,8 @@ class SafetyMonitor(LifecycleNode):
     def _publish_diagnostics(self, only_on_change: bool = False) -> None:
         now = time.monotonic()
         signature = self._state_signature(now)
-        due = now - self._last_diagnostics_time >= self._diagnostics_period_s
+        due = now - self._last_diagnostics_time >= status_due_s(self._diagnostics_period_s,
+                                                                (self._pose_sub,))
         if only_on_change and not due and signature == self._last_signature:
             return
         statuses = self._statuses(now)
