@@ -4,10 +4,11 @@
 /**/recorder:
   ros__parameters:
     # Topics to record; relative names resolve in the node's namespace (root by default).
+    # candidate_setpoints is not among them: subscribed, the kinematics node builds it for
+    # every command (msg_docs/recorder.md); add it here to record it.
     topics:
       - pose_command
       - pose_command_6dof
-      - candidate_setpoints
       - pose_to_check
       - approved_setpoints
       - verdict

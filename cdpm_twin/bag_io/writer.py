@@ -372,6 +372,30 @@ class BagWriter:
             if self._clock() - self._last_flush >= self.flush_interval_s:
                 self._flush()
 
+    def write_batch(self, topic: str, messages) -> None:
+        """Record messages of one topic taken in one wake-up: ``messages`` is a list of
+        (CDR bytes, log time [ns since the epoch]), in order; each is written as
+        :meth:`write` writes it (publish time from ``header.stamp`` where the type has one),
+        with one lock, one topic look-up and one flush check for all of them (the recorder
+        at 1 kHz: doc/benchmarks.md row 5)."""
+        with self._lock:
+            t = self._topics.get(topic) or self._topics.get(fully_qualified(topic))
+            if t is None:
+                raise KeyError(f'topic {topic!r} was not added')
+            self._check_open()
+            header = t.definition.leading_header
+            name = t.info.name
+            for data, log_time_ns in messages:
+                stamp = cdr_header_stamp_ns(data) if header else None
+                f = self._file
+                if self._should_split(f, log_time_ns):
+                    self._split()
+                    f = self._file
+                f.write(name, data, log_time_ns, log_time_ns if stamp is None else stamp)
+            t.info.message_count += len(messages)
+            if self._clock() - self._last_flush >= self.flush_interval_s:
+                self._flush()
+
     def maybe_flush(self) -> bool:
         """Flush if ``flush_interval_s`` has passed since the last flush; True if it did."""
         with self._lock:

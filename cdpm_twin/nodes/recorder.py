@@ -24,9 +24,13 @@ from cdpm_twin.bag_io.writer import BagExistsError, BagWriter
 from .node_runner import spin_node
 from .parameters import StartupError, declare_table, file_parameters
 
-#: Every topic of the twin's contract (root namespace).
+#: Every topic of the twin's contract (root namespace) but candidate_setpoints: a lazy output
+#: that the kinematics node builds and publishes for every command while it is subscribed
+#: (~150-250 us of its CPU per command at 1 kHz, and a message per command for the recorder);
+#: each command's outcome is in approved_setpoints / verdict / clearances. Recorded when
+#: listed in `topics`.
 DEFAULT_TOPICS = [
-    'pose_command', 'pose_command_6dof', 'candidate_setpoints', 'pose_to_check',
+    'pose_command', 'pose_command_6dof', 'pose_to_check',
     'approved_setpoints', 'verdict', 'clearances', '/diagnostics', 'markers',
     'gate_state', 'measured_joint_states', 'measured_pose', 'measured_verdict',
     'tracking_error',
@@ -169,14 +173,32 @@ class Recorder(Node):
         key = self.writer.add_topic(
             name, typename, offered_qos_profiles=[qos_to_dict(q) for q in offered],
             type_description_hash=str(infos[0].topic_type_hash))
-        write = self.writer.write
+        write_batch = self.writer.write_batch
         now = time.time_ns
+        taken_max = self.queue_depth
+        handle = None                       # the subscription's, once it exists
 
         def on_message(data: bytes) -> None:
-            write(key, data, now())  # log time = receive time [ns since the epoch]
+            # One wake-up records every message waiting on the topic: the executor hands
+            # over one, the rest are taken here (take_message inside the callback, as
+            # nodes/draining.py does) and written as one batch; per message this saves
+            # the executor's dispatch and the writer's per-call lock and checks.
+            # Log time = when the recorder took it [ns since the epoch], so that log-time
+            # order is arrival order (DDS's reception time of the messages taken here would
+            # precede the time of the one handed over).
+            batch = [(data, now())]
+            for _ in range(taken_max):
+                with handle:
+                    taken = handle.take_message(cls, True)
+                if taken is None:
+                    break
+                batch.append((taken[0], now()))
+            write_batch(key, batch)
 
         qos = subscription_qos(offered, self.queue_depth)
-        self._subs[name] = self.create_subscription(cls, name, on_message, qos, raw=True)
+        sub = self.create_subscription(cls, name, on_message, qos, raw=True)
+        handle = sub.handle
+        self._subs[name] = sub
         self._publisher_counts[name] = len(infos)
         self.get_logger().info(
             f'recording {name} [{typename}] {qos.reliability.name.lower()}/'
