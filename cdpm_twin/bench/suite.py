@@ -26,10 +26,15 @@ across runs. Rows:
    EventsExecutor, and what one publish of an approved setpoint costs back to back and 1 ms
    apart (`publish_cost`). Goals p99 <= 2 ms, 0 lost, twin p99 <= 1.25x bare. Nobody subscribes
    to the twin's lazy outputs (candidate_setpoints, clearances) there, as in the bare chain;
-   the full run adds the twin at 100 Hz and the twin with the recorder subscribed to every
-   topic (`twin_recorded_*`: the lazy outputs built, a fourth process on the cores).
-   Bare and twin chains: 3 alternating runs of 60 s each (medians of p50, p99, CPU).
-5. recorder, every twin topic at 1 kHz: messages/s written and lost. Goal 0 lost.
+   the full run adds a rate sweep: at 100 Hz, 500 Hz and 1 kHz, the bare chain
+   (`bare_<rate>_*`, baseline), the twin (`twin_<rate>_*`) and the twin with the recorder
+   subscribed to every topic it records by default (`twin_recorded_<rate>_*`: clearances
+   built, a fourth process on the cores), one run each, side by side: p50, p99, lost, CPU per
+   command (every process but source and sink; the recorder's apart).
+   Bare and twin chains: 3 alternating runs of 60 s each (medians of p50, p99, CPU);
+   `--chain-seconds S` sets the length of every chain run (the sweep's too).
+5. recorder, every twin topic at 1 kHz: messages/s written, lost, and the recorder's CPU
+   per message (over its whole life: an upper bound). Goal 0 lost.
 6. workspace sweep with every criterion: poses/s (workspace.sweep_workspace, numpy) and the
    fast batch check on the same poses.
 7. forward kinematics of one set of measured lengths, warm-started 1-5 cm / 0.02 rad off,
@@ -103,9 +108,11 @@ class Settings:
         self.motion_steps = 300 if quick else 3_000
         self.hop_seconds = 1.0 if quick else 5.0
         self.hop_runs = 1 if quick else 4                  # per executor, alternating
-        self.twin_slow_seconds = 10.0
         self.chain_seconds = 2.0 if quick else 60.0
         self.chain_runs = 1 if quick else 3                  # bare / twin, alternating
+        # row 4's rate sweep (not in quick mode): the bare chain, the twin and the twin with
+        # the recorder at each rate, one run each, side by side
+        self.sweep_rates_hz = () if quick else (100.0, 500.0, 1000.0)
         self.recorder_seconds = 1.0 if quick else 60.0
         self.workspace_resolution_m = 1.0 if quick else 0.5
         self.publish_calls = 200 if quick else 2000          # per case of publish_cost
@@ -958,6 +965,39 @@ def publish_cost(calls: int) -> dict:
     return out
 
 
+SWEEP_KINDS = ('bare', 'twin', 'twin_recorded')
+
+
+def _rate_sweep(s, figures: dict, baseline: dict, details: dict) -> None:
+    """The bare chain, the twin, and the twin with the recorder subscribed to every topic,
+    at each of `s.sweep_rates_hz`, one after the other within a rate (the same hops, the same
+    minutes of the machine's load): p50 / p99 / lost / CPU per command of each, the bare
+    chain's as the baseline. CPU per command: every process but the source (the twin's
+    with the recorder: both nodes, the recorder separately)."""
+    for rate in s.sweep_rates_hz:
+        tag = f'{rate:.0f}hz'
+        runs = {kind: latency_run(kind, s.chain_seconds, 'events', rate)
+                for kind in SWEEP_KINDS}
+        details[f'sweep_{tag}'] = runs
+        for kind, run in runs.items():
+            if 'p99_ms' not in run:
+                continue
+            cpu = dict(run.get('cpu_us_per_message', {}))
+            cpu.pop('sink', None)          # the same sink process in every kind
+            recorder = cpu.pop('recorder', None)
+            into = baseline if kind == 'bare' else figures
+            name = f'{kind}_{tag}'
+            for key in ('p50_ms', 'p99_ms', 'lost'):
+                into[f'{name}_{key}'] = run[key]
+            into[f'{name}_cpu_us_per_command'] = sum(cpu.values())
+            if recorder is not None:
+                figures[f'{name}_recorder_cpu_us_per_command'] = recorder
+        bare = runs['bare']
+        for kind in ('twin', 'twin_recorded'):
+            if 'p99_ms' in runs[kind] and 'p99_ms' in bare:
+                figures[f'{kind}_{tag}_p99_over_bare'] = runs[kind]['p99_ms'] / bare['p99_ms']
+
+
 def row4(ctx) -> dict:
     s = ctx['s']
     figures, details, baseline = {}, {}, {}
@@ -1000,24 +1040,8 @@ def row4(ctx) -> dict:
     else:
         twin = {'not_available': 'twin nodes (kinematics_node, safety_monitor) not written yet'}
     details['twin_chain'] = twin
-    if not s.quick and 'p99_ms' in twin:
-        # the twin below saturation: its own per-command latency
-        slow = latency_run('twin', s.twin_slow_seconds, 'events', 100.0)
-        details['twin_chain_100hz'] = slow
-        for key in ('p50_ms', 'p99_ms', 'lost'):
-            if key in slow:
-                figures[f'twin_at_100hz_{key}'] = slow[key]
-        # and with a recorder subscribed to every topic (the lazy outputs are built then)
-        recorded = latency_run('twin_recorded', s.chain_seconds, 'events')
-        details['twin_chain_recorded'] = recorded
-        for key in ('p50_ms', 'p99_ms', 'max_ms', 'lost'):
-            if key in recorded:
-                figures[f'twin_recorded_{key}'] = recorded[key]
-        if 'cpu_us_per_message' in recorded:
-            figures['twin_recorded_cpu_us_per_command'] = sum(
-                v for k, v in recorded['cpu_us_per_message'].items() if k != 'recorder')
-            figures['twin_recorded_recorder_cpu_us_per_command'] = \
-                recorded['cpu_us_per_message'].get('recorder')
+    if s.sweep_rates_hz and 'p99_ms' in twin:
+        _rate_sweep(s, figures, baseline, details)
     if 'cpu_us_per_message' in bare:
         baseline['bare_chain_cpu_us_per_command'] = sum(bare['cpu_us_per_message'].values())
     if 'cpu_us_per_message' in twin:
@@ -1088,15 +1112,21 @@ def row5(ctx) -> dict:
         bag = os.path.join(workdir, 'bag')
         sent_file = os.path.join(workdir, 'sent.json')
         try:
+            import psutil
             recorder = procs.start_node('recorder', ['-p', f'output_dir:={bag}'])
             source = procs.start('topics', relay + ['topics', '--rate', '1000', '--duration',
                                                     str(s.recorder_seconds), '--out',
                                                     sent_file])
+            recorder_cpu = psutil.Process(recorder.pid)
             try:
                 source.wait(s.recorder_seconds + 60.0)
             except subprocess.TimeoutExpired:
                 return {'not_available': 'recorder row: the publisher did not finish'}
             time.sleep(0.5)
+            # the recorder's CPU (all its threads) over its whole life: start-up and
+            # discovery included, so an upper bound of its cost per message
+            cpu = recorder_cpu.cpu_times()
+            recorder_cpu_s = cpu.user + cpu.system
             procs.stop(recorder, timeout=30.0)
             if not os.path.exists(sent_file):
                 return {'not_available': f'recorder row: publisher failed: '
@@ -1122,7 +1152,9 @@ def row5(ctx) -> dict:
     lost = {t: n - count(t) for t, n in sent['sent'].items()}
     return {
         'figures': {'messages_per_s_written': total_written / sent['seconds'],
-                    'lost': int(sum(max(v, 0) for v in lost.values()))},
+                    'lost': int(sum(max(v, 0) for v in lost.values())),
+                    'recorder_cpu_us_per_message':
+                        recorder_cpu_s * 1e6 / max(total_written, 1)},
         'baseline': {},
         'meets_goal': sum(max(v, 0) for v in lost.values()) == 0,
         'details': {'topics': len(sent['sent']), 'seconds': sent['seconds'],
@@ -1185,24 +1217,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-simd', action='store_true',
                         help='skip the optional SIMD batch kernel (compiled for minutes on '
                              'first use): row 2 reports the per-pose batch path only')
+    parser.add_argument('--chain-seconds', type=float, metavar='S',
+                        help="row 4: seconds per chain run (default 60, quick 2)")
     parser.add_argument('--rows', default=','.join(ROWS),
                         help='comma-separated rows to run (default all)')
     return parser
 
 
-def run(quick: bool = False, repeat: int | None = None, rows=ROWS, simd: bool = True) -> dict:
+def run(quick: bool = False, repeat: int | None = None, rows=ROWS, simd: bool = True,
+        chain_seconds: float | None = None) -> dict:
     from ..kernels.fast_check import FastChecker, warm_up
     from ..model.manipulator import package_share_path, thesis_manipulator
     from ..model.safety import load_thresholds
     began = time.perf_counter()
     settings = Settings(quick, repeat)
+    if chain_seconds is not None:
+        settings.chain_seconds = chain_seconds
     manipulator = thesis_manipulator()
     thresholds = load_thresholds(package_share_path('params', 'safety_monitor.yaml'))
     compile_s = warm_up(manipulator, parallel=True, simd=simd)
     ctx = {'manipulator': manipulator, 'thresholds': thresholds, 's': settings,
            'checker': FastChecker(manipulator, thresholds), 'simd': simd}
     result = {'command': 'cdpm-twin bench' + (' --quick' if quick else '')
-              + (f' --repeat {repeat}' if repeat else '') + ('' if simd else ' --no-simd'),
+              + (f' --repeat {repeat}' if repeat else '') + ('' if simd else ' --no-simd')
+              + (f' --chain-seconds {chain_seconds:g}' if chain_seconds is not None else ''),
               'quick': quick, 'repeat': settings.repeat, 'machine': machine_info(),
               'compile_s': compile_s, 'rows': {}, 'goals': GOALS, 'titles': TITLES,
               'started_unix': time.time()}
@@ -1256,7 +1294,11 @@ def main(argv=None) -> int:
     if args.repeat is not None and args.repeat < 1:
         print('cdpm-twin bench: --repeat must be >= 1', file=sys.stderr)
         return 2
-    result = _jsonable(run(args.quick, args.repeat, rows, simd=not args.no_simd))
+    if args.chain_seconds is not None and not args.chain_seconds > 0:
+        print('cdpm-twin bench: --chain-seconds must be > 0', file=sys.stderr)
+        return 2
+    result = _jsonable(run(args.quick, args.repeat, rows, simd=not args.no_simd,
+                           chain_seconds=args.chain_seconds))
     print(table(result))
     print(f"[bench] total {result['total_s']:.1f} s", file=sys.stderr)
     if args.json:
