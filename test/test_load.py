@@ -9,6 +9,9 @@ nodes is sampled with psutil during the run.
   approved (the stream is safe and continuous): zero loss end to end, in order; /diagnostics
   published and arriving at least once a second; RSS bounded. 1 kHz for 5 s (CI): every
   command received, what the monitor skips counted and never approved, the rest in order.
+- 100 Hz for 5 s with the recorder node subscribed to its default topics (CI): zero loss, and
+  every command in the bag with its resolved pose, approval, verdict and clearances. (1 kHz
+  with the recorder is not lossless on this 2-core machine: doc/benchmarks.md row 4.)
 - 10 kHz flood (CI 2 s, long: 10 s), more than the twin can check: both nodes stay responsive
   (each publishes its /diagnostics status at least once a second throughout), RSS bounded,
   what is dropped is counted and reported on /diagnostics (received + dropped = sent,
@@ -31,7 +34,7 @@ import pytest
 from reliability_helpers import (KINEMATICS_STATUS, LONG, MONITOR_STATUS, NODE_START_TIMEOUT_S,
                                  REPO_ROOT,
                                  LightProbe, approved_rows, diagnostics_gaps, module_domain,
-                                 read_jsonl, read_log, spawn_approved_recorder,
+                                 read_jsonl, read_log, spawn, spawn_approved_recorder,
                                  spawn_kinematics, spawn_monitor, spawn_streamer, stamp_key,
                                  stop, stream_index, stream_pose, stream_stamp, values,
                                  verify_approved, wait_ready, wait_until)
@@ -270,6 +273,89 @@ def test_1khz_stream_is_checked_or_counted(twin):
 @pytest.mark.skipif(not LONG, reason='long run: set CDPM_TWIN_LONG=1')
 def test_1khz_stream_for_a_minute_has_zero_loss(twin):
     stream(twin, 1000.0, 60.0)
+
+
+class BagRecorder:
+    """The package's recorder node with its default topics (params/recorder.yaml), for one
+    run: started before the stream, matched by the monitor's outputs, stopped after it (the
+    bag closed), then read back."""
+
+    TOPICS = ('/pose_command', '/pose_to_check', '/approved_setpoints', '/verdict',
+              '/clearances')
+
+    def __init__(self, twin, name):
+        from cdpm_twin.nodes.processes import node_command
+        self.twin = twin
+        self.bag = os.path.join(twin.folder, name)
+        self.log = os.path.join(twin.folder, f'{name}.log')
+        command = node_command('recorder', os.path.join(PARAMS, 'recorder.yaml'),
+                               {'output_dir': self.bag})
+        self.proc = spawn(command[1:], self.log, DOMAIN_ID)
+
+    def wait_subscribed(self):
+        def subscribed():
+            text = open(self.log, encoding='utf-8', errors='replace').read()
+            return all(f'recording {t} [' in text for t in self.TOPICS)
+        wait_until(subscribed, NODE_START_TIMEOUT_S, what='the recorder to subscribe')
+        # the monitor builds clearances only for a matched subscriber (lazy output)
+        wait_until(lambda: int(values(self.twin.probe.wait_status(
+            MONITOR_STATUS + 'outputs', since=time.monotonic())).get('clearances', 0)) >= 1,
+            10.0, what='the monitor to match the recorder')
+
+    def close(self):
+        assert stop(self.proc) == 0, read_log(self.proc)[-2000:]
+
+    def stamps(self, code):
+        """{topic: [stamp text]} of this run's commands in the bag: verdicts by their 'stamp'
+        value, the rest by header.stamp."""
+        from cdpm_twin.bag_io.reader import read_bag_messages
+        out = {t: [] for t in self.TOPICS}
+        for topic, _type, _t, msg in read_bag_messages(self.bag, self.TOPICS):
+            if topic == '/verdict':
+                key = next((kv.value for kv in msg.values if kv.key == 'stamp'), '')
+            else:
+                key = stamp_key((msg.header.stamp.sec, msg.header.stamp.nanosec))
+            if key and stream_index(key)[1] == code:
+                out[topic].append(key)
+        return out
+
+
+def recorded_stream(twin, rate_hz, duration_s):
+    """A stream at rate_hz for duration_s with the recorder subscribed to its default
+    topics: zero loss (every command checked, approved, delivered) and every command in the
+    bag with its resolved pose, its approval, its verdict and its clearances, once each."""
+    recorder = BagRecorder(twin, f'bag_{twin.runs + 1}')
+    try:
+        recorder.wait_subscribed()
+        run = twin.run(rate_hz, duration_s)
+    finally:
+        recorder.close()
+    report(f'{rate_hz:.0f} Hz for {duration_s} s, recorded', run)
+    sent = run['sent']
+    assert sent == int(rate_hz * duration_s) + 1
+    assert run['summary']['elapsed_s'] <= duration_s * 1.1 + 0.5
+    ks = check_forwarded(run)
+    kinematics, monitor = run['kinematics'], run['monitor']
+    assert kinematics.get('forwarded') == sent, kinematics
+    assert monitor.get('checked') == sent and monitor.get('approved') == sent, monitor
+    assert ks == list(range(run['start_k'], run['start_k'] + sent))
+    # subscribed: every clearance built (none skipped as not subscribed)
+    assert monitor.get('clearances_not_subscribed') == 0, monitor
+    assert_no_rejections(run)
+    assert_bounded(run)
+    expected = sorted(stamp_key(stream_stamp(k, run['code']))
+                      for k in range(run['start_k'], run['start_k'] + sent))
+    in_bag = recorder.stamps(run['code'])
+    missing = {t: len(set(expected) - set(v)) for t, v in in_bag.items()}
+    assert all(n == 0 for n in missing.values()), missing
+    assert all(sorted(v) == expected for v in in_bag.values()), \
+        {t: len(v) for t, v in in_bag.items()}
+    return run
+
+
+def test_100hz_stream_recorded_has_every_verdict_in_the_bag(twin):
+    """The rate users run today, with the recorder: nothing lost, everything in the bag."""
+    recorded_stream(twin, 100.0, 5.0)
 
 
 def flood(twin, duration_s):
