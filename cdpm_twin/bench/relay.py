@@ -255,6 +255,11 @@ def _twin_topic_messages():
     ]
 
 
+def twin_topic_names() -> list:
+    """The topics `topics` publishes (the recorder of row 5 records exactly these)."""
+    return [topic for topic, _cls, _msg in _twin_topic_messages()]
+
+
 def run_topics(args) -> int:
     stop = _Stop()
     rclpy = _init()

@@ -1113,7 +1113,11 @@ def row5(ctx) -> dict:
         sent_file = os.path.join(workdir, 'sent.json')
         try:
             import psutil
-            recorder = procs.start_node('recorder', ['-p', f'output_dir:={bag}'])
+            from .relay import twin_topic_names
+            # the publisher's topics, candidate_setpoints included (not a default topic)
+            topics = ','.join(twin_topic_names())
+            recorder = procs.start_node('recorder', ['-p', f'output_dir:={bag}',
+                                                     '-p', f'topics:=[{topics}]'])
             source = procs.start('topics', relay + ['topics', '--rate', '1000', '--duration',
                                                     str(s.recorder_seconds), '--out',
                                                     sent_file])

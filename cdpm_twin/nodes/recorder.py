@@ -135,6 +135,7 @@ class Recorder(Node):
             if name not in self._wanted:
                 self._wanted.append(name)
         self._subs: Dict[str, object] = {}
+        self._drains: Dict[str, object] = {}     # topic -> records what waits, returns count
         self._publisher_counts: Dict[str, int] = {}
         self._discover()
         self._discovery_timer = self.create_timer(p['discovery_period_s'], self._discover)
@@ -178,27 +179,31 @@ class Recorder(Node):
         taken_max = self.queue_depth
         handle = None                       # the subscription's, once it exists
 
-        def on_message(data: bytes) -> None:
+        def on_message(data) -> None:
             # One wake-up records every message waiting on the topic: the executor hands
             # over one, the rest are taken here (take_message inside the callback, as
             # nodes/draining.py does) and written as one batch; per message this saves
             # the executor's dispatch and the writer's per-call lock and checks.
             # Log time = when the recorder took it [ns since the epoch], so that log-time
             # order is arrival order (DDS's reception time of the messages taken here would
-            # precede the time of the one handed over).
-            batch = [(data, now())]
+            # precede the time of the one handed over). data None: only what waits (the
+            # drain at shutdown).
+            batch = [] if data is None else [(data, now())]
             for _ in range(taken_max):
                 with handle:
                     taken = handle.take_message(cls, True)
                 if taken is None:
                     break
                 batch.append((taken[0], now()))
-            write_batch(key, batch)
+            if batch:
+                write_batch(key, batch)
+            return len(batch)
 
         qos = subscription_qos(offered, self.queue_depth)
         sub = self.create_subscription(cls, name, on_message, qos, raw=True)
         handle = sub.handle
         self._subs[name] = sub
+        self._drains[name] = lambda: on_message(None)
         self._publisher_counts[name] = len(infos)
         self.get_logger().info(
             f'recording {name} [{typename}] {qos.reliability.name.lower()}/'
@@ -213,6 +218,21 @@ class Recorder(Node):
                                        f'the reliable recorder subscription cannot match it')
 
     # -- shutdown --------------------------------------------------------------------------
+    def drain(self) -> int:
+        """Record what still waits in the subscriptions' queues (a stop signal while the
+        recorder is behind must not drop up to `queue_depth` messages a topic); the count."""
+        total = 0
+        for drain in self._drains.values():
+            while True:
+                try:
+                    count = drain()
+                except Exception:  # noqa: BLE001 - e.g. the context already shut down
+                    count = 0
+                total += count
+                if count == 0:
+                    break
+        return total
+
     def close_bag(self) -> int:
         """Close the bag (summary, final metadata.yaml); returns the message count."""
         self.writer.close()
@@ -222,6 +242,7 @@ class Recorder(Node):
         """Close the bag (node_runner destroys the node after the executor stopped), then
         the node."""
         if self.writer is not None:
+            self.drain()        # the executor has stopped: nothing else takes now
             n = self.close_bag()
             self.writer = None
             print(f'recorder: closed {self.output_dir} with {n} messages', file=sys.stderr,
