@@ -179,7 +179,7 @@ class Recorder(Node):
         taken_max = self.queue_depth
         handle = None                       # the subscription's, once it exists
 
-        def on_message(data) -> None:
+        def on_message(data) -> int:
             # One wake-up records every message waiting on the topic: the executor hands
             # over one, the rest are taken here (take_message inside the callback, as
             # nodes/draining.py does) and written as one batch; per message this saves
@@ -220,17 +220,15 @@ class Recorder(Node):
     # -- shutdown --------------------------------------------------------------------------
     def drain(self) -> int:
         """Record what still waits in the subscriptions' queues (a stop signal while the
-        recorder is behind must not drop up to `queue_depth` messages a topic); the count."""
+        recorder is behind must not drop up to `queue_depth` messages a topic); the count.
+        One pass a topic: it takes up to `queue_depth`, the depth of the reader's history,
+        so a publisher that goes on publishing cannot keep the stop waiting."""
         total = 0
         for drain in self._drains.values():
-            while True:
-                try:
-                    count = drain()
-                except Exception:  # noqa: BLE001 - e.g. the context already shut down
-                    count = 0
-                total += count
-                if count == 0:
-                    break
+            try:
+                total += drain()
+            except Exception:  # noqa: BLE001 - e.g. the context already shut down
+                pass
         return total
 
     def close_bag(self) -> int:
