@@ -79,7 +79,13 @@ def row4(ctx) -> dict:
     details['publish_cost'] = publish_cost(s.publish_calls)
     kinds = ('bare', 'twin', 'bare_composed', 'twin_composed') if have_twin else ('bare',)
     chain_runs = {kind: [] for kind in kinds}
-    for _ in range(s.chain_runs):
+    if s.quick:     # the chains at once (separate domains), as the one-hop runs: a smoke run
+        together = latency_runs([LatencyScenario(kind, s.chain_seconds, 'events')
+                                 for kind in kinds])
+        for kind, run in zip(kinds, together):
+            run['concurrent_with_other_chains'] = True
+            chain_runs[kind].append(run)
+    for _ in range(0 if s.quick else s.chain_runs):
         for kind in kinds:
             chain_runs[kind].append(latency_run(kind, s.chain_seconds, 'events'))
     bare_runs, twin_runs = chain_runs['bare'], chain_runs.get('twin', [])

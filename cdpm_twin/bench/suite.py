@@ -45,9 +45,9 @@ across runs. Rows:
    wrapper) and scipy's least_squares (MINPACK LM) with the same analytic Jacobian on the same
    lengths and starts; also without a start (the three fallback starts). Goal <= 150 us.
 
---quick (CI smoke test): short runs (2 s chains), about 40-60 s with a warm numba cache; the
-first run on a machine also compiles fast_check (~20 s; `compile_s` in the JSON) and
-motion.py's kernels.
+--quick (CI smoke test): short runs (row 4's 2 s chains at the same time), about 45 s with a
+warm numba cache; the first run on a machine also compiles the kernels (`compile_s` in the
+JSON).
 A row that cannot run says why ('not_available'). ROS processes get
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a random ROS_DOMAIN_ID in 101..130 per scenario
 (CDPM_TWIN_BENCH_DOMAINS='FIRST-LAST' for another range).
